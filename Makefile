@@ -1,0 +1,34 @@
+# Two commands do all the set-up on a fresh clone (Python 3.11, pip, make):
+#   make render   -> installs into .venv, renders the default job (Cornell box, path-traced reference)
+#   make test     -> installs into .venv, runs the test suite
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.installed
+
+.PHONY: install render test test-slow bench clean
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+render: $(STAMP)
+	$(BIN)/reuse-torch render cornell_box --method path --spp 256 --seed 0 --out results/render
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow
+
+bench: $(STAMP)
+	$(BIN)/python scripts/bench_tracer.py
+	$(BIN)/python scripts/bench_path.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,102 @@
+"""Command line: ``reuse-torch render SCENE --method path --spp 256 --seed 0 --out results/render``.
+
+SCENE is a built-in scene name (``cornell_box``, ...) or a YAML scene file.
+Bad input prints one line naming the file and the field, and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from .errors import InputError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="reuse-torch", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="render one image of a scene")
+    r.add_argument("scene", help="built-in scene name or YAML scene file")
+    r.add_argument("--method", default="path", help="rendering method (default: path)")
+    r.add_argument("--spp", type=_positive_int, default=64, help="samples per pixel (path tracer)")
+    r.add_argument("--seed", type=_seed, default=0)
+    r.add_argument("--width", type=_positive_int, default=None, help="override the camera's width")
+    r.add_argument("--height", type=_positive_int, default=None, help="override the camera's height")
+    r.add_argument("--max-depth", type=int, default=-1, help="longest path in segments, -1 = unbounded (Mitsuba's convention)")
+    r.add_argument("--rr-depth", type=_positive_int, default=5, help="first vertex where Russian roulette may end a path")
+    r.add_argument("--estimator", choices=("mis", "bsdf", "light"), default="mis", help="direct light estimator (path)")
+    r.add_argument("--out", default="results/render", help="output directory")
+    r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<spp>spp_s<seed>)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return p
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from .integrators import METHODS
+    from .io import save_image
+    from .provenance import git_revision
+    from .scene import get_scene
+
+    if args.method not in METHODS:
+        raise InputError("--method", None, f"unknown method {args.method!r}; known: {sorted(METHODS)}")
+    if args.max_depth == 0 or args.max_depth < -1:
+        raise InputError("--max-depth", None, f"must be -1 (unbounded) or >= 1, got {args.max_depth}")
+    scene = get_scene(args.scene, args.width, args.height)
+    t0 = time.perf_counter()
+    render = METHODS[args.method](
+        scene, spp=args.spp, seed=args.seed, max_depth=args.max_depth, rr_depth=args.rr_depth,
+        estimator=args.estimator, progress=not args.quiet,
+    )
+    meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source, wall_time_s=time.perf_counter() - t0)
+    stem = args.name or f"{scene.name}_{args.method}_{args.spp}spp_s{args.seed}"
+    out = Path(args.out) / stem
+    written = save_image(out, render.layers, meta)
+    if not args.quiet:
+        print(f"{scene.name}: {args.method} {scene.camera.width}x{scene.camera.height} @ {args.spp} spp in "
+              f"{render.metadata['time_s']:.2f} s; mean radiance {render.image.mean().item():.5f}; "
+              f"non-finite samples zeroed: {render.metadata['nonfinite_samples']}")
+        for path in written:
+            print(f"  wrote {path}")
+    return 0
+
+
+COMMANDS = {"render": cmd_render}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            return COMMANDS[args.command](args)
+    except InputError as e:
+        print(f"reuse-torch: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

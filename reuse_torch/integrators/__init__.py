@@ -1,0 +1,22 @@
+"""Integrators (rendering methods), looked up by name.
+
+Each entry maps a method name to a function ``render(scene, *, seed, progress, **options) -> Render``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from .path import Render, render_path
+
+METHODS: dict[str, Callable[..., Render]] = {"path": render_path}
+
+
+def register_method(name: str):
+    def deco(fn):
+        METHODS[name] = fn
+        return fn
+    return deco
+
+
+__all__ = ["METHODS", "Render", "register_method", "render_path"]

@@ -1,0 +1,197 @@
+"""The scene: a triangle soup with diffuse materials, area emitters and a camera.
+
+Materials are Lambertian with RGB ``albedo``; a material with non-zero
+``emission`` is an area light emitting radiance ``emission`` on the side its
+face normal points to (both sides when ``two_sided``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..camera import Camera
+from ..errors import SceneError
+
+
+@dataclass(frozen=True)
+class Material:
+    name: str
+    albedo: tuple[float, float, float]
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    two_sided: bool = False
+
+    @property
+    def is_emitter(self) -> bool:
+        return max(self.emission) > 0.0
+
+
+@dataclass
+class Scene:
+    """Triangles and materials; build with :meth:`from_meshes`.
+
+    vertices:  [F, 3, 3] float64 triangle corners (a soup: no shared index buffer)
+    material:  [F] int64 material index per triangle
+    materials: list of :class:`Material`
+    """
+
+    name: str
+    vertices: np.ndarray
+    material: np.ndarray
+    materials: list[Material]
+    camera: Camera
+    source: str = "<builtin>"
+    dropped_degenerate: int = 0
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    # -- construction -----------------------------------------------------------------
+    @staticmethod
+    def from_meshes(
+        name: str,
+        meshes: list[tuple[np.ndarray, Material]],
+        camera: Camera,
+        source: str = "<builtin>",
+        fields: list[str] | None = None,
+    ) -> "Scene":
+        """Assemble a scene from ``(triangles [F_i, 3, 3], material)`` pairs.
+
+        Validates every mesh (finite vertices, non-degenerate triangles, at
+        least one emitter, a sane camera) and raises :class:`SceneError` that
+        names ``source`` and the offending field (``fields[i]``, default
+        ``meshes[i]``). Degenerate triangles are dropped with a warning.
+        """
+        fields = fields or [f"meshes[{i}]" for i in range(len(meshes))]
+        camera.validate(source)
+        if not meshes:
+            raise SceneError(source, "meshes", "the scene has no meshes")
+        tris, mats, materials, dropped = [], [], [], 0
+        for i, ((tri, mat), fld) in enumerate(zip(meshes, fields)):
+            tri = np.asarray(tri, np.float64).reshape(-1, 3, 3)
+            if not np.all(np.isfinite(tri)):
+                raise SceneError(source, f"{fld}.vertices", "mesh has NaN or infinite vertex coordinates")
+            keep = ~degenerate_mask(tri)
+            if not np.all(keep):
+                dropped += int((~keep).sum())
+                warnings.warn(f"{source}: {fld}: dropped {int((~keep).sum())} degenerate triangle(s)", stacklevel=2)
+            tri = tri[keep]
+            if len(tri) == 0:
+                raise SceneError(source, fld, "mesh has no non-degenerate triangles")
+            tris.append(tri)
+            mats.append(np.full(len(tri), i, np.int64))
+            materials.append(mat)
+        if not any(m.is_emitter for m in materials):
+            raise SceneError(source, "emission", "the scene has no emitter (no mesh with emission > 0)")
+        return Scene(name, np.concatenate(tris), np.concatenate(mats), materials, camera, source, dropped)
+
+    # -- derived data (cached, pure functions of the triangles) ---------------------
+    def _cached(self, key, fn):
+        if key not in self._cache:
+            self._cache[key] = fn()
+        return self._cache[key]
+
+    @property
+    def num_triangles(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        v = self.vertices.reshape(-1, 3)
+        return v.min(0), v.max(0)
+
+    @property
+    def diagonal(self) -> float:
+        lo, hi = self.bounds
+        return float(np.linalg.norm(hi - lo))
+
+    @property
+    def epsilon(self) -> float:
+        """Scene-scaled epsilon (ilfr.md: 1e-3 x scene diagonal / 1.7)."""
+        return 1e-3 * self.diagonal / 1.7
+
+    def normals(self) -> torch.Tensor:
+        """[F, 3] unit geometric normals n = normalize((v1 - v0) x (v2 - v0)), float64."""
+        def f():
+            v = self.vertices
+            n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+            return torch.from_numpy(n / np.linalg.norm(n, axis=1, keepdims=True))
+        return self._cached("normals", f)
+
+    def areas(self) -> torch.Tensor:
+        """[F] triangle areas, float64."""
+        def f():
+            v = self.vertices
+            return torch.from_numpy(0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1))
+        return self._cached("areas", f)
+
+    def albedo(self) -> torch.Tensor:
+        """[F, 3] per-triangle albedo, float64."""
+        return self._cached("albedo", lambda: self._per_face(lambda m: m.albedo))
+
+    def emission(self) -> torch.Tensor:
+        """[F, 3] per-triangle emitted radiance, float64."""
+        return self._cached("emission", lambda: self._per_face(lambda m: m.emission))
+
+    def two_sided(self) -> torch.Tensor:
+        """[F] bool: the triangle emits on both sides."""
+        return self._cached(
+            "two_sided",
+            lambda: torch.from_numpy(np.array([m.two_sided for m in self.materials], bool)[self.material]),
+        )
+
+    def _per_face(self, attr) -> torch.Tensor:
+        table = np.array([attr(m) for m in self.materials], np.float64).reshape(-1, 3)
+        return torch.from_numpy(table[self.material])
+
+    def emitters(self) -> "Emitters":
+        return self._cached("emitters", lambda: Emitters.build(self))
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_cache"] = {}  # tracer / tensors are rebuilt in each worker
+        return state
+
+
+@dataclass(frozen=True)
+class Emitters:
+    """Emissive triangles and the discrete pdf used to pick one for next-event estimation.
+
+    Triangles are chosen in proportion to their power (area x luminance of the
+    emission x sides), so the light pdf in area measure is
+    p_A = P_i / sum_j P_j / area_i (pbrt-v4 section 12.6, power light sampler).
+    """
+
+    index: torch.Tensor  # [E] triangle ids of emitters
+    cdf: torch.Tensor  # [E] float64 inclusive cdf of the selection probability
+    pmf: torch.Tensor  # [E]
+    pdf_area_per_face: torch.Tensor  # [F] pmf / area for emitters, 0 elsewhere
+
+    @staticmethod
+    def build(scene: Scene) -> "Emitters":
+        le = scene.emission()
+        lum = luminance(le).clamp_min(0)
+        sides = 1.0 + scene.two_sided().to(torch.float64)
+        power = lum * scene.areas() * sides
+        index = torch.nonzero(power > 0).flatten()
+        pmf = power[index] / power[index].sum()
+        cdf = torch.cumsum(pmf, 0)
+        cdf[-1] = 1.0
+        pdf_area = torch.zeros(scene.num_triangles, dtype=torch.float64)
+        pdf_area[index] = pmf / scene.areas()[index]
+        return Emitters(index, cdf, pmf, pdf_area)
+
+
+def luminance(rgb: torch.Tensor) -> torch.Tensor:
+    """Y = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709) over the last axis."""
+    w = torch.tensor([0.2126, 0.7152, 0.0722], dtype=rgb.dtype)
+    return (rgb * w).sum(-1)
+
+
+def degenerate_mask(tri: np.ndarray, rel_tol: float = 1e-12) -> np.ndarray:
+    """[F] True where a triangle has (numerically) zero area relative to its edge lengths."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    edge2 = np.maximum(np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e2, e2))
+    return ~(area2 > rel_tol * edge2) | ~np.isfinite(area2)
