@@ -59,34 +59,35 @@ def next_event(
     when ``mis``; the caller multiplies by the BSDF value rho / pi.
     """
     em = scene.emitters()
-    tri_id = em.index[sample_discrete(em.cdf, u[:, 0])]
-    tri = torch.from_numpy(scene.vertices)[tri_id]
+    e = sample_discrete(em.cdf, u[:, 0])
+    tri = em.vertices.index_select(0, e)
     b = uniform_triangle(u[:, 1:3])
     y = (1.0 - b[:, :1] - b[:, 1:]) * tri[:, 0] + b[:, :1] * tri[:, 1] + b[:, 1:] * tri[:, 2]
-    ny = scene.normals()[tri_id]
+    ny = em.normal.index_select(0, e)
     to_light = y - x
     dist2 = dot(to_light, to_light)
-    dist = torch.sqrt(dist2)
-    wi = to_light / dist.clamp_min(1e-300)[:, None]
+    wi = to_light * torch.rsqrt(dist2.clamp_min(1e-300))[:, None]
     cos_x = dot(n, wi)
     cos_y_signed = -dot(ny, wi)
-    cos_y = torch.where(scene.two_sided()[tri_id], cos_y_signed.abs(), cos_y_signed)
-    ok = (cos_x > 0) & (cos_y > 0) & (dist > 0)
-    pdf_light = em.pdf_area_per_face[tri_id] * dist2 / cos_y.clamp_min(1e-300)
+    cos_y = torch.where(em.two_sided.index_select(0, e), cos_y_signed.abs(), cos_y_signed)
+    ok = (cos_x > 0) & (cos_y > 0) & (dist2 > 0)
+    pdf_light = torch.where(ok, em.pdf_area.index_select(0, e) * dist2 / cos_y.clamp_min(1e-300), 0.0)
     radiance = torch.zeros_like(x)
-    if ok.any():
-        idx = torch.nonzero(ok).flatten()
-        o = tracer.offset_origin(x[idx], n[idx])
+    idx = torch.nonzero(ok).flatten()
+    if len(idx):
+        take = lambda t: t.index_select(0, idx)  # noqa: E731
+        o = tracer.offset_origin(take(x), take(n))
         # the light point is offset too, so the shadow ray never reaches the light's own plane
-        yo = tracer.offset_origin(y[idx], torch.where((cos_y_signed[idx] > 0)[:, None], ny[idx], -ny[idx]))
+        ny_i = take(ny)
+        yo = tracer.offset_origin(take(y), torch.where((take(cos_y_signed) > 0)[:, None], ny_i, -ny_i))
         seg = yo - o
-        seg_len = torch.linalg.norm(seg, dim=1)
+        seg_len = torch.linalg.vector_norm(seg, dim=1)
         visible = ~tracer.occluded(o, seg / seg_len[:, None], seg_len)
         idx = idx[visible]
-        w = power_heuristic(pdf_light[idx], cosine_hemisphere_pdf(cos_x[idx])) if mis else 1.0
-        le = scene.emission()[tri_id[idx]]
-        radiance[idx] = le * (cos_x[idx] / pdf_light[idx] * w)[:, None]
-    return NEESample(radiance, torch.where(ok, pdf_light, torch.zeros_like(pdf_light)))
+        pl, cx = pdf_light.index_select(0, idx), cos_x.index_select(0, idx)
+        w = power_heuristic(pl, cosine_hemisphere_pdf(cx)) if mis else 1.0
+        radiance.index_copy_(0, idx, em.emission.index_select(0, e.index_select(0, idx)) * (cx / pl * w)[:, None])
+    return NEESample(radiance, pdf_light)
 
 
 def lambert_brdf(albedo: torch.Tensor) -> torch.Tensor:

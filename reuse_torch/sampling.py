@@ -12,7 +12,7 @@ import torch
 
 def dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """[R] row-wise dot product of [R, 3] tensors."""
-    return (a * b).sum(-1)
+    return torch.einsum("ij,ij->i", a, b)
 
 
 def normalize(v: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from embreex import rtcore_scene
@@ -26,6 +27,30 @@ from .scene.scene import Scene
 _INT_SCALE = 256.0  # Waechter-Binder constants (float32 ULP counts)
 _ORIGIN = 1.0 / 32.0
 _FLOAT_SCALE = 1.0 / 65536.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _hit_records(prim32, tfar, u, v, vertices, normals, material, out_prim, out_t, out_uv, out_pos, out_n, out_mat):
+    """Hit records of one slice of rays from Embree's raw output (fused; runs in the tracing thread).
+
+    position = (1 - u - v) v0 + u v1 + v v2 in float64 (more accurate than o + t d).
+    """
+    for r in range(prim32.shape[0]):
+        f = prim32[r]
+        if f < 0:
+            out_prim[r], out_t[r], out_mat[r] = -1, np.inf, -1
+            out_uv[r, 0] = out_uv[r, 1] = 0.0
+            for c in range(3):
+                out_pos[r, c] = 0.0
+                out_n[r, c] = 0.0
+            continue
+        b1, b2 = np.float64(u[r]), np.float64(v[r])
+        b0 = 1.0 - b1 - b2
+        out_prim[r], out_t[r], out_mat[r] = f, tfar[r], material[f]
+        out_uv[r, 0], out_uv[r, 1] = b1, b2
+        for c in range(3):
+            out_pos[r, c] = b0 * vertices[f, 0, c] + b1 * vertices[f, 1, c] + b2 * vertices[f, 2, c]
+            out_n[r, c] = normals[f, c]
 
 
 @dataclass
@@ -49,7 +74,14 @@ class Hits:
         return len(self.mask)
 
     def select(self, idx: torch.Tensor) -> "Hits":
-        return Hits(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
+        """The hits at indices ``idx`` [K] int64 (or where the mask ``idx`` [R] bool is set)."""
+        if idx.dtype == torch.bool:
+            idx = torch.nonzero(idx).flatten()
+        return Hits(*(getattr(self, f).index_select(0, idx) for f in self.__dataclass_fields__))
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
 
 
 def default_threads() -> int:
@@ -72,66 +104,46 @@ class Tracer:
         self._embree = rtcore_scene.EmbreeScene(self._device)
         self._mesh = TriangleMesh(self._embree, np.ascontiguousarray(scene.vertices, dtype=np.float32))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
-        self._vertices = torch.from_numpy(scene.vertices)
-        self._normals = scene.normals()
-        self._material = torch.from_numpy(scene.material)
+        self._normals_np = np.ascontiguousarray(scene.normals().numpy())
         lo, hi = scene.bounds
         self.scale = float(max(np.abs(lo).max(), np.abs(hi).max(), scene.diagonal, 1e-30))
-
-    # -- raw embree --------------------------------------------------------------
-    def _run(self, o: np.ndarray, d: np.ndarray, dists: np.ndarray | None, query: str, output: bool):
-        """embreex ``run`` over thread-split slices; concatenated outputs."""
-        n = len(o)
-        parts = self.threads if (self._pool is not None and n >= 4096) else 1
-        bounds = np.linspace(0, n, parts + 1).astype(int)
-
-        def one(i):
-            s = slice(bounds[i], bounds[i + 1])
-            kw = {} if dists is None else {"dists": dists[s]}
-            if output:
-                return self._embree.run(o[s], d[s], query=query, output=1, **kw)
-            return self._embree.run(o[s], d[s], query=query, **kw)
-
-        res = list(self._pool.map(one, range(parts))) if parts > 1 else [one(0)]
-        if output:
-            return {k: np.concatenate([r[k] for r in res]) for k in ("tfar", "primID", "u", "v")}
-        return np.concatenate(res)
-
-    def _batches(self, n: int):
-        for start in range(0, n, self.batch):
-            yield slice(start, min(n, start + self.batch))
 
     # -- queries -----------------------------------------------------------------
     def intersect(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         """Closest hit along each ray. origins, directions: [R, 3] (directions unit length)."""
-        o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
-        d = np.ascontiguousarray(directions.numpy(), dtype=np.float32)
+        o, d = origins.numpy(), directions.numpy()
         n = len(o)
-        prim = np.empty(n, np.int64)
-        uv = np.empty((n, 2), np.float64)
-        t = np.empty(n, np.float64)
-        for s in self._batches(n):
-            r = self._run(o[s], d[s], None, "INTERSECT", True)
-            prim[s], t[s], uv[s, 0], uv[s, 1] = r["primID"], r["tfar"], r["u"], r["v"]
-        return self._hits(torch.from_numpy(prim), torch.from_numpy(t), torch.from_numpy(uv))
+        out = (np.empty(n, np.int64), np.empty(n, np.float64), np.empty((n, 2)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.int64))
+        tables = (self.scene.vertices, self._normals_np, self.scene.material)
 
-    def _hits(self, prim: torch.Tensor, t: torch.Tensor, uv: torch.Tensor) -> Hits:
-        mask = prim >= 0
-        safe = prim.clamp_min(0)
-        tri = self._vertices[safe]  # [R, 3, 3]
-        b0 = 1.0 - uv[:, 0] - uv[:, 1]
-        pos = b0[:, None] * tri[:, 0] + uv[:, :1] * tri[:, 1] + uv[:, 1:] * tri[:, 2]
-        t = torch.where(mask, t, torch.full_like(t, float("inf")))
-        return Hits(mask, t, torch.where(mask, prim, -1), uv, pos, self._normals[safe], torch.where(mask, self._material[safe], -1))
+        def trace(s: slice) -> None:
+            r = self._embree.run(_f32(o[s]), _f32(d[s]), output=1)  # conversion inside the threads
+            _hit_records(r["primID"], r["tfar"], r["u"], r["v"], *tables, *(a[s] for a in out))
+
+        self._map(trace, n)
+        prim, t, uv, pos, nrm, mat = (torch.from_numpy(a) for a in out)
+        return Hits(prim >= 0, t, prim, uv, pos, nrm, mat)
+
+    def _map(self, fn, n: int) -> None:
+        """Apply ``fn(slice)`` to batches of at most ``batch`` rays, split over the thread pool."""
+        parts = max(self.threads if self._pool is not None and n >= 4096 else 1, -(-n // self.batch))
+        bounds = np.linspace(0, n, parts + 1).astype(int)
+        slices = [slice(bounds[i], bounds[i + 1]) for i in range(parts)]
+        if self._pool is None or parts == 1:
+            for s in slices:
+                fn(s)
+        else:
+            list(self._pool.map(fn, slices))
 
     def occluded(self, origins: torch.Tensor, directions: torch.Tensor, tmax: torch.Tensor) -> torch.Tensor:
         """[R] bool: something is hit along origin + t direction for 0 < t < tmax."""
-        o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
-        d = np.ascontiguousarray(directions.numpy(), dtype=np.float32)
-        dist = np.ascontiguousarray(tmax.numpy(), dtype=np.float32)
+        o, d, dist = origins.numpy(), directions.numpy(), tmax.numpy()
         out = np.empty(len(o), bool)
-        for s in self._batches(len(o)):
-            out[s] = self._run(o[s], d[s], dist[s], "OCCLUDED", False) >= 0
+
+        def trace(s: slice) -> None:
+            out[s] = self._embree.run(_f32(o[s]), _f32(d[s]), dists=_f32(dist[s]), query="OCCLUDED") >= 0
+
+        self._map(trace, len(o))
         return torch.from_numpy(out)
 
     def offset_origin(self, p: torch.Tensor, n: torch.Tensor) -> torch.Tensor:

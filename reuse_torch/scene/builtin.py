@@ -238,5 +238,5 @@ def staircase(width: int = 256, height: int = 256) -> Scene:
             Material("light", (0.78, 0.78, 0.78), LIGHT),
         ),
     ]
-    cam = Camera((0.9, 1.8, 0.3), (3.0, 1.1, 5.2), (0.0, 1.0, 0.0), 60.0, width, height)
+    cam = Camera((0.9, 1.7, 0.5), (3.1, 1.3, 5.2), (0.0, 1.0, 0.0), 58.0, width, height)
     return Scene.from_meshes("staircase", meshes, cam)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,8 @@ def _check_keys(d: dict, spec: dict[str, bool], prefix: str, src: str) -> None:
     allowed = ", ".join(sorted(spec))
     for key in d:
         if not isinstance(key, str) or key not in spec:
-            close = difflib.get_close_matches(str(key), list(spec), n=1)
+            close = [k for k in spec if str(key).lower().startswith(k) or k.startswith(str(key).lower())]
+            close = close or difflib.get_close_matches(str(key), list(spec), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise SceneError(src, f"{prefix}{key}", f"unknown key {key!r}{hint}; allowed keys: {allowed}")
     for key, required in spec.items():
@@ -133,10 +135,12 @@ def _kind(v: Any) -> str:
 def _number(v: Any, src: str, field: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         hint = ""
-        if isinstance(v, str):
+        if isinstance(v, str) and re.fullmatch(r"\s*[-+]?\d+[eE][-+]?\d+\s*", v):
+            hint = " (YAML reads exponents without a decimal point as strings: write 1.0e3, not 1e3)"
+        elif isinstance(v, str):
             try:
                 float(v)
-                hint = " (YAML reads numbers like 1e3 as strings: write 1.0e3)"
+                hint = " (remove the quotes)"
             except ValueError:
                 pass
         raise SceneError(src, field, f"expected a number, got {_kind(v)}{hint}")
@@ -155,7 +159,7 @@ def _vec3(v: Any, src: str, field: str) -> tuple[float, float, float]:
 
 
 def _resolution(v: Any, src: str, field: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise SceneError(src, field, f"expected a positive integer, got {_kind(v)}")
     if v < 1:
         raise SceneError(src, field, f"expected a positive integer, got {v}")

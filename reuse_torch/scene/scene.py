@@ -167,6 +167,11 @@ class Emitters:
     cdf: torch.Tensor  # [E] float64 inclusive cdf of the selection probability
     pmf: torch.Tensor  # [E]
     pdf_area_per_face: torch.Tensor  # [F] pmf / area for emitters, 0 elsewhere
+    vertices: torch.Tensor  # [E, 3, 3] the emitters' triangles (small tables: gathers stay in cache)
+    normal: torch.Tensor  # [E, 3]
+    emission: torch.Tensor  # [E, 3]
+    two_sided: torch.Tensor  # [E] bool
+    pdf_area: torch.Tensor  # [E] pmf / area
 
     @staticmethod
     def build(scene: Scene) -> "Emitters":
@@ -180,7 +185,9 @@ class Emitters:
         cdf[-1] = 1.0
         pdf_area = torch.zeros(scene.num_triangles, dtype=torch.float64)
         pdf_area[index] = pmf / scene.areas()[index]
-        return Emitters(index, cdf, pmf, pdf_area)
+        verts = torch.from_numpy(scene.vertices)[index]
+        return Emitters(index, cdf, pmf, pdf_area, verts, scene.normals()[index], le[index],
+                        scene.two_sided()[index], pdf_area[index])
 
 
 def luminance(rgb: torch.Tensor) -> torch.Tensor:

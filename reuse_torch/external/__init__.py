@@ -1,0 +1,1 @@
+"""Bridges to outside renderers, used as independent references in benchmarks and slow tests."""

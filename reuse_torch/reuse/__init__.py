@@ -1,0 +1,1 @@
+"""Indirect light path reuse: ILFR disks, the pass-2 disk query, reconstruction matrices."""

@@ -1,0 +1,176 @@
+"""ILFR disk radii (ilfr.md, "Disk radius").
+
+Each pass-1 sample k becomes a disk of centre h_k, normal n_k (facing its
+origin o_k) and radius R_k:
+
+1. K nearest neighbours (the sample itself included) under the anisotropic
+   metric of k's tangent frame, d^2 = dx^2 + dy^2 + (a dz)^2 with z = n_k and
+   a = 3; R_k is the plain 3-D distance to the farthest of them, i.e. to the
+   K-th neighbour in the (d, index) order -- "farthest" is measured by the
+   metric that chose them, as in the reference code;
+2. optional clamp R_k <= r_max (an ablation);
+3. shrink: every pass-1 segment o_j -> h_j is known to be empty, so every
+   disk i != j it crosses strictly inside (eps < t < |h_j - o_j| - eps, at q
+   with |q - h_i| < R_i) gets R_i = min(R_i, |q - h_i|).
+
+Choices:
+
+* The crossing test of step 3 uses the radii of steps 1-2 (not the ones
+  being shrunk), so the result is a min over a fixed set of crossings:
+  independent of the segment order and of threads.
+* Clamping before shrinking gives the same radii as clamping after (the min
+  commutes); it only skips crossings that could not lower the result.
+* Radii are floored at eps after steps 2 and 3, so disks stay > 0 with
+  duplicate points, M = 1, or a segment passing through a centre. The floor
+  changes nothing else: all other radii are far larger than eps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from reuse_torch.reuse.disk_query import _as_f64, build_disk_bvh, query_disks_segments, segment_directions
+
+K_NEIGHBOURS = 12
+ANISOTROPY = 3.0
+#: rows of the KNN step handled at once (bounds the [rows, candidates, 3] temporaries)
+_KNN_CHUNK = 16384
+
+
+def _aniso_d2(h: np.ndarray, n: np.ndarray, rows: np.ndarray, cand: np.ndarray, a2m1: float):
+    """Anisotropic and Euclidean squared distances from samples rows [B] to cand [B, C]: two [B, C]."""
+    dx = h[cand, 0] - h[rows, None, 0]
+    dy = h[cand, 1] - h[rows, None, 1]
+    dz = h[cand, 2] - h[rows, None, 2]
+    e2 = dx * dx + dy * dy + dz * dz
+    dn = dx * n[rows, None, 0] + dy * n[rows, None, 1] + dz * n[rows, None, 2]
+    return e2 + a2m1 * (dn * dn), e2
+
+
+def _kth(d2: np.ndarray, e2: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the k-th candidate in (d2, index) order: its (d2 [B], e2 [B])."""
+    order = np.lexsort((cand, d2), axis=-1)[:, k - 1]
+    rows = np.arange(len(d2))
+    return d2[rows, order], e2[rows, order]
+
+
+def knn_radii(centres, normals, k: int = K_NEIGHBOURS, anisotropy: float = ANISOTROPY) -> np.ndarray:
+    """Step 1: R [M], the Euclidean distance to the k-th anisotropic nearest neighbour.
+
+    centres, normals: [M, 3]. Exact: Euclidean candidates come from a
+    cKDTree; a sample whose k-th anisotropic distance D is not safely below
+    its farthest candidate's Euclidean distance is redone over the Euclidean
+    ball of radius D (the metric is >= Euclidean, so the ball holds every
+    point closer than D). M < k uses all M points.
+    """
+    h = _as_f64(centres, "centres")
+    n = _as_f64(normals, "normals")
+    m = len(h)
+    if m == 0:
+        return np.zeros(0)
+    k = min(int(k), m)
+    a2m1 = float(anisotropy) ** 2 - 1.0
+    tree = cKDTree(h)
+    n_cand = min(m, 3 * k + 4)
+    out = np.empty(m)
+    for s in range(0, m, _KNN_CHUNK):
+        rows = np.arange(s, min(m, s + _KNN_CHUNK))
+        e_dist, cand = tree.query(h[rows], k=n_cand)
+        e_dist, cand = e_dist.reshape(len(rows), n_cand), cand.reshape(len(rows), n_cand)
+        d2, e2 = _aniso_d2(h, n, rows, cand, a2m1)
+        d2k, e2k = _kth(d2, e2, cand, k)
+        out[rows] = np.sqrt(e2k)
+        if n_cand == m:
+            continue  # every point is a candidate: exact already
+        radius = np.sqrt(d2k) * (1.0 + 1e-9) + 1e-300
+        for i in np.flatnonzero(~(radius < e_dist[:, -1])):
+            row = rows[i : i + 1]
+            ball = np.asarray(tree.query_ball_point(h[row[0]], radius[i]), np.int64)[None, :]
+            bd2, be2 = _aniso_d2(h, n, row, ball, a2m1)
+            out[row] = np.sqrt(_kth(bd2, be2, ball, k)[1])
+    return out
+
+
+def shrink_radii(centres, normals, origins, radii, eps: float) -> np.ndarray:
+    """Step 3: radii [M] shrunk by the empty pass-1 segments origins [M, 3] -> centres [M, 3].
+
+    Crossings are found with the BVH of :mod:`disk_query` built on the input radii.
+    """
+    h = _as_f64(centres, "centres")
+    n = _as_f64(normals, "normals")
+    o = _as_f64(origins, "origins")
+    r = _as_f64(radii, "radii", cols=None).copy()
+    if len(h) < 2:
+        return r
+    seg = query_disks_segments(build_disk_bvh(h, n, r), o, h, eps)
+    owner = np.repeat(np.arange(len(h)), np.diff(seg.seg_ptr))
+    other = seg.disk_idx != owner  # segment j ends on disk j: never shrink a disk by its own segment
+    np.minimum.at(r, seg.disk_idx[other], seg.dist[other])
+    return r
+
+
+def compute_radii(centres, normals, origins, eps: float, k: int = K_NEIGHBOURS,
+                  anisotropy: float = ANISOTROPY, r_max: float | None = None) -> np.ndarray:
+    """Disk radii [M] (float64) of pass-1 samples: KNN radius, optional clamp, shrink, floor eps.
+
+    centres h [M, 3], normals n [M, 3] unit and facing the origins o [M, 3]
+    (numpy or torch). eps > 0 is the scene-scaled epsilon of the shrink step
+    and the radius floor.
+    """
+    if not eps > 0:
+        raise ValueError(f"eps must be > 0, got {eps}")
+    h = _as_f64(centres, "centres")
+    n = _as_f64(normals, "normals")
+    o = _as_f64(origins, "origins")
+    if not (len(h) == len(n) == len(o)):
+        raise ValueError(f"centres, normals, origins disagree on M: {len(h)}, {len(n)}, {len(o)}")
+    r = knn_radii(h, n, k, anisotropy)
+    if r_max is not None:
+        r = np.minimum(r, r_max)
+    r = np.maximum(r, eps)
+    return np.maximum(shrink_radii(h, n, o, r, eps), eps)
+
+
+def compute_radii_bruteforce(centres, normals, origins, eps: float, k: int = K_NEIGHBOURS,
+                             anisotropy: float = ANISOTROPY, r_max: float | None = None) -> np.ndarray:
+    """The same radii by O(M^2) numpy: all pairs for the KNN step, every segment against every disk."""
+    h = _as_f64(centres, "centres")
+    n = _as_f64(normals, "normals")
+    o = _as_f64(origins, "origins")
+    m = len(h)
+    if m == 0:
+        return np.zeros(0)
+    k = min(int(k), m)
+    # step 1: full [M, M] distance tables, k-th in (d2, index) order per row
+    every = np.arange(m)
+    cand = np.broadcast_to(every, (m, m))
+    d2, e2 = _aniso_d2_dense(h, n, float(anisotropy) ** 2 - 1.0)
+    r = np.sqrt(e2[every, np.lexsort((cand, d2), axis=-1)[:, k - 1]])
+    if r_max is not None:
+        r = np.minimum(r, r_max)
+    r = np.maximum(r, eps)
+    # step 3: segment j (rows) against disk i (columns)
+    w, length = segment_directions(o, h)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = w[:, None, 0] * n[None, :, 0] + w[:, None, 1] * n[None, :, 1] + w[:, None, 2] * n[None, :, 2]
+        hx, hy, hz = (h[None, :, a] - o[:, None, a] for a in range(3))
+        t = (hx * n[None, :, 0] + hy * n[None, :, 1] + hz * n[None, :, 2]) / den
+        qx = o[:, None, 0] + t * w[:, None, 0] - h[None, :, 0]
+        qy = o[:, None, 1] + t * w[:, None, 1] - h[None, :, 1]
+        qz = o[:, None, 2] + t * w[:, None, 2] - h[None, :, 2]
+        dist = np.sqrt(qx * qx + qy * qy + qz * qz)
+        cross = (den != 0) & (t > eps) & (t < (length - eps)[:, None]) & (dist / r[None, :] < 1.0)
+    cross[every, every] = False
+    shrunk = np.where(cross, dist, np.inf).min(axis=0)
+    return np.maximum(np.minimum(r, shrunk), eps)
+
+
+def _aniso_d2_dense(h: np.ndarray, n: np.ndarray, a2m1: float):
+    """[M, M] anisotropic and Euclidean squared distances, row = the sample whose frame is used."""
+    dx = h[None, :, 0] - h[:, None, 0]
+    dy = h[None, :, 1] - h[:, None, 1]
+    dz = h[None, :, 2] - h[:, None, 2]
+    e2 = dx * dx + dy * dy + dz * dz
+    dn = dx * n[:, None, 0] + dy * n[:, None, 1] + dz * n[:, None, 2]
+    return e2 + a2m1 * (dn * dn), e2
