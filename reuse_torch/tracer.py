@@ -23,10 +23,7 @@ from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore import EmbreeDevice
 
 from .scene.scene import Scene
-
-_INT_SCALE = 256.0  # Waechter-Binder constants (float32 ULP counts)
-_ORIGIN = 1.0 / 32.0
-_FLOAT_SCALE = 1.0 / 65536.0
+from .shading import offset_points
 
 
 @numba.njit(cache=True, nogil=True)
@@ -147,18 +144,13 @@ class Tracer:
         return torch.from_numpy(out)
 
     def offset_origin(self, p: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-        """Move points p [R, 3] off their surface along n [R, 3] (flip n to the side rays leave to).
+        """Points p [R, 3] moved off their surface along n [R, 3] (the side rays leave to).
 
-        Waechter-Binder: step the float32 representation by int_scale * n ULPs,
-        or, near the origin where ULPs are tiny, by float_scale * n in scene units.
+        Waechter-Binder offsets, scale-aware (:func:`reuse_torch.shading.offset_coord`).
         """
-        p32 = p.to(torch.float32)
-        of_i = (_INT_SCALE * n).to(torch.int32)
-        p_i = p32.view(torch.int32)
-        stepped = torch.where(p32 < 0, p_i - of_i, p_i + of_i).view(torch.float32)
-        near = p32.abs() < _ORIGIN * self.scale
-        out = torch.where(near, p32 + (_FLOAT_SCALE * self.scale) * n.to(torch.float32), stepped)
-        return out.to(torch.float64)
+        out = np.empty(tuple(p.shape))
+        offset_points(np.ascontiguousarray(p.numpy(), dtype=np.float64), np.ascontiguousarray(n.numpy(), dtype=np.float64), self.scale, out)
+        return torch.from_numpy(out)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 import numpy as np
 
@@ -33,6 +34,8 @@ def main() -> int:
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--spp", type=int, nargs="+", default=[16, 64])
     ap.add_argument("--max-depth", type=int, default=-1)
+    ap.add_argument("--settle", type=float, default=3.0, help="seconds to wait after each Mitsuba render")
+    ap.add_argument("--repeats", type=int, default=3, help="alternate the renderers this often; keep the fastest time")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = ap.parse_args()
     if not mts.available():
@@ -46,9 +49,14 @@ def main() -> int:
     render_path(scene, 1, tracer=tracer)  # warm numba caches
     rows = []
     for spp in args.spp:
-        img_m, t_m = mts.render(scene, spp, seed=spp, max_depth=args.max_depth)
-        r = render_path(scene, spp, seed=spp, max_depth=args.max_depth, tracer=tracer)
-        img_o, t_o = r.image.numpy(), r.metadata["time_s"]
+        t_m, t_o = [], []
+        for _ in range(args.repeats):  # alternate, so neither side always runs after the other's threads
+            img_m, t = mts.render(scene, spp, seed=spp, max_depth=args.max_depth)
+            t_m.append(t)
+            time.sleep(args.settle)  # Mitsuba's pool threads spin for a while after a render
+            r = render_path(scene, spp, seed=spp, max_depth=args.max_depth, tracer=tracer)
+            t_o.append(r.metadata["time_s"])
+        img_o, t_m, t_o = r.image.numpy(), min(t_m), min(t_o)
         e_m, e_o = rmse(img_m, ref), rmse(img_o, ref)
         # relative bias of the mean radiance, with its standard error from the variance layer
         P = img_o.shape[0] * img_o.shape[1]

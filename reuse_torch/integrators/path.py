@@ -16,16 +16,15 @@ can take the part they do not reuse from the same code:
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import torch
 from tqdm import tqdm
 
-from .. import rng
-from ..lights import emitted, lambert_brdf, light_pdf_solid_angle, next_event
-from ..sampling import cosine_hemisphere, dot, power_heuristic
+import numpy as np
+
+from .. import rng, shading
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
 
@@ -45,11 +44,6 @@ class PathRadiance:
     @property
     def total(self) -> torch.Tensor:
         return self.emitted + self.direct + self.indirect
-
-
-def facing_normal(normal: torch.Tensor, incoming: torch.Tensor) -> torch.Tensor:
-    """Geometric normals [R, 3] flipped to the side the incoming directions [R, 3] arrive from."""
-    return torch.where((dot(normal, incoming) < 0)[:, None], normal, -normal)
 
 
 def path_radiance(
@@ -72,46 +66,61 @@ def path_radiance(
     the longest path in segments counting the first ray, as in Mitsuba
     (-1: unbounded, ended by Russian roulette from vertex ``rr_depth``).
     ``estimator``: "mis" (NEE + BSDF, power heuristic), "light" (NEE only)
-    or "bsdf" (BSDF sampling only); all three are unbiased.
+    or "bsdf" (BSDF sampling only); all three are unbiased. Each bounce is
+    one fused shading kernel (:func:`reuse_torch.shading.shade_vertices`)
+    between Embree queries.
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    code = {"mis": shading.MIS, "light": shading.LIGHT_ONLY, "bsdf": shading.BSDF_ONLY}[estimator]
     R = len(origins)
+    out = [np.zeros((R, 3)) for _ in range(3)]  # emitted, direct, indirect
     hits = first_hits if first_hits is not None else tracer.intersect(origins, directions)
-    out = PathRadiance(emitted(scene, hits, directions), torch.zeros(R, 3, dtype=torch.float64), torch.zeros(R, 3, dtype=torch.float64))
-    live = torch.nonzero(hits.mask).flatten()
-    hits, d = hits.select(live), directions[live]
-    beta = torch.ones(len(live), 3, dtype=torch.float64)
-    limit = MAX_BOUNCES if max_depth < 0 else max_depth - 1
-    albedo = scene.albedo()
-    for depth in range(min(limit, MAX_BOUNCES)):
-        if len(live) == 0:
+    live = np.flatnonzero(hits.mask.numpy())
+    pos, face_n, prim, t = (getattr(hits, f).numpy()[live] for f in ("position", "normal", "prim", "t"))
+    d = directions.numpy()[live]
+    pdf_prev = np.full(len(live), shading.CAMERA_RAY)
+    beta = np.ones((len(live), 3))
+    tables = _shading_tables(scene)
+    sample = sample_index.numpy()
+    segments = MAX_BOUNCES + 1 if max_depth < 0 else max_depth
+    for depth in range(MAX_BOUNCES):  # ``depth``: index of the vertex being shaded, 0 = first hit
+        L = len(live)
+        if L == 0 or depth + 1 > segments:
             break
-        x, n = hits.position, facing_normal(hits.normal, d)
-        rho = albedo[hits.prim]
-        u = rng.uniform(key, sample_index[live], dim0 + DIMS_PER_BOUNCE * depth, DIMS_PER_BOUNCE)
-        acc = out.direct if depth == 0 else out.indirect
-        if estimator != "bsdf":
-            nee = next_event(scene, tracer, x, n, u[:, 0:3], mis=estimator == "mis")
-            acc.index_add_(0, live, beta * lambert_brdf(rho) * nee.radiance)
-        # cosine BSDF sampling: f cos / pdf = rho
-        wi = cosine_hemisphere(u[:, 3:5], n)
-        pdf_bsdf = dot(n, wi).clamp_min(0) / math.pi
-        beta = beta * rho
-        if depth + 1 >= rr_depth:
-            survive_p = beta.max(dim=1).values.clamp(max=1.0)
-            keep = u[:, 5] < survive_p
-            beta = beta[keep] / survive_p[keep, None]
-            live, x, n, wi, pdf_bsdf = live[keep], x[keep], n[keep], wi[keep], pdf_bsdf[keep]
-        nxt = tracer.intersect(tracer.offset_origin(x, n), wi)
-        if estimator != "light":
-            w = 1.0
-            if estimator == "mis":
-                w = power_heuristic(pdf_bsdf, light_pdf_solid_angle(scene, nxt, wi))[:, None]
-            acc.index_add_(0, live, beta * emitted(scene, nxt, wi) * w)
-        alive = nxt.mask & (beta.max(dim=1).values > 0)
-        live, hits, d, beta = live[alive], nxt.select(alive), wi[alive], beta[alive]
-    return out
+        u = rng.uniform(key, torch.from_numpy(sample[live]), dim0 + DIMS_PER_BOUNCE * depth, DIMS_PER_BOUNCE).numpy()
+        do_more = depth + 2 <= segments
+        o3 = [np.empty((L, 3)) for _ in range(7)]  # emit, nee_o, nee_d, nee_val, next_o, next_d, next_beta
+        nee_tmax, next_pdf, alive = np.empty(L), np.empty(L), np.empty(L, bool)
+        shading.shade_vertices(
+            pos, face_n, d, prim, t, pdf_prev, beta, u, *tables, tracer.scale, code,
+            do_more and code != shading.BSDF_ONLY, do_more, depth + 1 >= rr_depth,
+            o3[0], o3[1], o3[2], nee_tmax, o3[3], o3[4], o3[5], o3[6], next_pdf, alive,
+        )
+        # vertex 0's emission is seen directly; vertex k >= 1's closes a path scattered k times
+        out[min(depth, 2)][live] += o3[0]
+        shadow = np.flatnonzero(nee_tmax > 0)
+        if len(shadow):
+            blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in (o3[1], o3[2], nee_tmax))).numpy()
+            vis = shadow[~blocked]
+            out[1 if depth == 0 else 2][live[vis]] += o3[3][vis]
+        keep = np.flatnonzero(alive)
+        nxt = tracer.intersect(torch.from_numpy(o3[4][keep]), torch.from_numpy(o3[5][keep]))
+        m = nxt.mask.numpy()
+        keep = keep[m]
+        live, d, beta, pdf_prev = live[keep], o3[5][keep], o3[6][keep], next_pdf[keep]
+        pos, face_n, prim, t = (getattr(nxt, f).numpy()[m] for f in ("position", "normal", "prim", "t"))
+    return PathRadiance(*(torch.from_numpy(a) for a in out))
+
+
+def _shading_tables(scene: Scene) -> tuple:
+    """The per-face and per-emitter numpy tables :func:`shading.shade_vertices` reads (cached on the scene)."""
+    def build():
+        em = scene.emitters()
+        arrays = (scene.albedo(), scene.emission(), scene.two_sided(), em.pdf_area_per_face,
+                  em.cdf, em.vertices, em.normal, em.emission, em.two_sided, em.pdf_area)
+        return tuple(np.ascontiguousarray(a.numpy()) for a in arrays)
+    return scene._cached("shading_tables", build)
 
 
 @dataclass

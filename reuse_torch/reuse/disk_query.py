@@ -275,15 +275,13 @@ def _safe_inv(d):
 
 
 @njit(cache=True, inline="always")
-def _box_hit(lo, hi, node, ox, oy, oz, ix, iy, iz, tmax):
-    t0 = (lo[node, 0] - ox) * ix
-    t1 = (hi[node, 0] - ox) * ix
+def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmax):
+    """Slab test of the ray x + t w, 0 <= t <= tmax, against node's box; oi* = x * (1 / w)."""
+    t0, t1 = lo[node, 0] * ix - oix, hi[node, 0] * ix - oix
     tn, tf = min(t0, t1), max(t0, t1)
-    t0 = (lo[node, 1] - oy) * iy
-    t1 = (hi[node, 1] - oy) * iy
+    t0, t1 = lo[node, 1] * iy - oiy, hi[node, 1] * iy - oiy
     tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
-    t0 = (lo[node, 2] - oz) * iz
-    t1 = (hi[node, 2] - oz) * iz
+    t0, t1 = lo[node, 2] * iz - oiz, hi[node, 2] * iz - oiz
     tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
     return max(tn, 0.0) <= min(tf, tmax)
 
@@ -300,9 +298,10 @@ def _collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
     if node_lo.shape[0] == 0:
         return 0
     ix, iy, iz = _safe_inv(wx), _safe_inv(wy), _safe_inv(wz)
+    oix, oiy, oiz = ox * ix, oy * iy, oz * iz
     n_hits = 0
     sp = 0
-    if _box_hit(node_lo, node_hi, 0, ox, oy, oz, ix, iy, iz, tmax):
+    if _box_hit(node_lo, node_hi, 0, oix, oiy, oiz, ix, iy, iz, tmax):
         stack[0] = 0
         sp = 1
     while sp > 0:
@@ -310,20 +309,18 @@ def _collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
         node = stack[sp]
         if left[node] >= 0:
             lc, rc = left[node], right[node]
-            if _box_hit(node_lo, node_hi, lc, ox, oy, oz, ix, iy, iz, tmax):
+            if _box_hit(node_lo, node_hi, lc, oix, oiy, oiz, ix, iy, iz, tmax):
                 stack[sp] = lc
                 sp += 1
-            if _box_hit(node_lo, node_hi, rc, ox, oy, oz, ix, iy, iz, tmax):
+            if _box_hit(node_lo, node_hi, rc, oix, oiy, oiz, ix, iy, iz, tmax):
                 stack[sp] = rc
                 sp += 1
             continue
         for slot in range(start[node], start[node] + count[node]):
             nx, ny, nz = dn[slot, 0], dn[slot, 1], dn[slot, 2]
             denom = wx * nx + wy * ny + wz * nz
-            if denom == 0.0:
-                continue
             t = ((dc[slot, 0] - ox) * nx + (dc[slot, 1] - oy) * ny + (dc[slot, 2] - oz) * nz) / denom
-            if not (t > tmin and t < tmax):
+            if not (t > tmin and t < tmax) or denom == 0.0:  # w.n = 0 gives t = +-inf or nan: no hit
                 continue
             qx = ox + t * wx - dc[slot, 0]
             qy = oy + t * wy - dc[slot, 1]
@@ -354,42 +351,46 @@ def _onb(nx, ny, nz):
     return (1.0 + sign * nx * nx * a, sign * b, -sign * nx), (b, sign + ny * ny * a, -ny)
 
 
+# Steps 2-5 work on the kept hits of one ray in depth order, gathered into
+# ``sd`` [n, 8] = (centre 3, normal 3, radius, f) with ``sback`` [n] (back-facing)
+# and ``sid`` [n] (disk index): the O(n^2) conflict tests then read contiguous rows.
+_C, _N, _R, _F = 0, 3, 6, 7
+
+
 @njit(cache=True)
-def _conflict(dc, dn, dr, sa, sb, flip_a, flip_b):
-    """Step 3: does candidate disk b conflict with disk a of the current surface?
+def _conflict(sd, a, b, back_a, back_b):
+    """Step 3: does candidate b conflict with disk a of the current surface? (sorted positions)
 
     Normals are oriented toward x (flipped for back faces); u = normalize(h_b - h_a),
     c_a = n_a.u, c_b = -n_b.u. No conflict if they face each other, both face
     away (within sin 2 deg), or b lies within min(R_a, R_b) of a's plane.
     """
-    dx = dc[sb, 0] - dc[sa, 0]
-    dy = dc[sb, 1] - dc[sa, 1]
-    dz = dc[sb, 2] - dc[sa, 2]
+    dx = sd[b, _C] - sd[a, _C]
+    dy = sd[b, _C + 1] - sd[a, _C + 1]
+    dz = sd[b, _C + 2] - sd[a, _C + 2]
     # the three clauses are OR-ed; the coplanar one is the cheapest and, within a wall, the usual one
-    if abs(dn[sa, 0] * dx + dn[sa, 1] * dy + dn[sa, 2] * dz) < min(dr[sa], dr[sb]):
+    if abs(sd[a, _N] * dx + sd[a, _N + 1] * dy + sd[a, _N + 2] * dz) < min(sd[a, _R], sd[b, _R]):
         return False
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
     ux, uy, uz = 0.0, 0.0, 0.0  # coincident centres: c_a = c_b = 0, "facing each other"
     if length > 0.0:
         ux, uy, uz = dx / length, dy / length, dz / length
-    sgn_a = -1.0 if flip_a else 1.0
-    sgn_b = -1.0 if flip_b else 1.0
-    c_a = sgn_a * dn[sa, 0] * ux + sgn_a * dn[sa, 1] * uy + sgn_a * dn[sa, 2] * uz
-    c_b = -(sgn_b * dn[sb, 0] * ux + sgn_b * dn[sb, 1] * uy + sgn_b * dn[sb, 2] * uz)
+    sgn_a = -1.0 if back_a else 1.0
+    sgn_b = -1.0 if back_b else 1.0
+    c_a = sgn_a * sd[a, _N] * ux + sgn_a * sd[a, _N + 1] * uy + sgn_a * sd[a, _N + 2] * uz
+    c_b = -(sgn_b * sd[b, _N] * ux + sgn_b * sd[b, _N + 1] * uy + sgn_b * sd[b, _N + 2] * uz)
     if c_a >= -CONFLICT_EPS and c_b >= -CONFLICT_EPS:
         return False
     return not (c_a <= CONFLICT_EPS and c_b <= CONFLICT_EPS)
 
 
 @njit(cache=True)
-def _surface_end(first, nk, order, k_slot, k_back, dc, dn, dr):
+def _surface_end(first, nk, sd, sback):
     """Step 3: end (exclusive) of the surface that starts at sorted position ``first``."""
-    for i in range(first + 1, nk):
-        sb = k_slot[order[i]]
-        for j in range(first, i):
-            sa = k_slot[order[j]]
-            if _conflict(dc, dn, dr, sa, sb, k_back[order[j]], k_back[order[i]]):
-                return i
+    for b in range(first + 1, nk):
+        for a in range(first, b):
+            if _conflict(sd, a, b, sback[a], sback[b]):
+                return b
     return nk
 
 
@@ -404,28 +405,28 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _covers(lo, hi, order, k_slot, k_f, dc, dn, dr, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
+def _covers(lo, hi, sd, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
     """Step 4: do the shrunken footprints of sorted hits lo..hi (1-3 disks) cover the ray?
 
     Footprints are the disks, radii times 0.5/0.6/0.7, projected along w onto
     the plane across the ray, where the ray is the origin. Covered iff the
     origin is in the convex hull of their union: some footprint contains it
     (that is f < shrink), or the angular cones they subtend from the origin
-    do not fit together in an open half-plane.
+    do not fit together in an open half-plane. arc_start, arc_width: [3] scratch.
     """
     m = hi - lo
     shrink = HULL_SHRINK[0] if m == 1 else (HULL_SHRINK[1] if m == 2 else HULL_SHRINK[2])
     for i in range(lo, hi):
-        if k_f[order[i]] < shrink:
+        if sd[i, _F] < shrink:
             return True
     e1, e2 = _onb(wx, wy, wz)
     for i in range(m):
-        slot = k_slot[order[lo + i]]
-        hx, hy, hz = dc[slot, 0] - ox, dc[slot, 1] - oy, dc[slot, 2] - oz
+        k = lo + i
+        hx, hy, hz = sd[k, _C] - ox, sd[k, _C + 1] - oy, sd[k, _C + 2] - oz
         cx = hx * e1[0] + hy * e1[1] + hz * e1[2]
         cy = hx * e2[0] + hy * e2[1] + hz * e2[2]
-        ta, tb = _onb(dn[slot, 0], dn[slot, 1], dn[slot, 2])
-        rr = shrink * dr[slot]
+        ta, tb = _onb(sd[k, _N], sd[k, _N + 1], sd[k, _N + 2])
+        rr = shrink * sd[k, _R]
         # footprint = c + cos(theta) U + sin(theta) V
         ux = rr * (ta[0] * e1[0] + ta[1] * e1[1] + ta[2] * e1[2])
         uy = rr * (ta[0] * e2[0] + ta[1] * e2[1] + ta[2] * e2[2])
@@ -461,27 +462,12 @@ def _covers(lo, hi, order, k_slot, k_f, dc, dn, dr, ox, oy, oz, wx, wy, wz, arc_
 
 
 @njit(cache=True)
-def _insertion_sort(order, key, tie, n):
-    """Sort ``order[:n]`` by (key, tie); n is a few dozen, so insertion sort is the fast one."""
-    for i in range(1, n):
-        cur = order[i]
-        j = i - 1
-        while j >= 0 and (key[order[j]] > key[cur] or (key[order[j]] == key[cur] and tie[order[j]] > tie[cur])):
-            order[j + 1] = order[j]
-            j -= 1
-        order[j + 1] = cur
+def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz, k_z, k_id, k_pos, sd, sback, sid):
+    """Step 2: drop near back faces, sort by (z, disk index), gather into sd/sback/sid. Returns n kept.
 
-
-@njit(cache=True, error_model="numpy")
-def _select_surface(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
-                    k_slot, k_f, k_z, k_id, k_back, order, arcs, counters):
-    """Steps 2-5 on the hits of one ray.
-
-    Returns (lo, hi, total): the accepted surface is sorted positions lo..hi
-    of ``order`` with weight normaliser ``total``; lo = hi = -1 if unsupported.
-    ``arcs`` [2, 3] is scratch for `_covers`; ``counters`` [5] receives hits, culled, merged, small accepted, zero weight.
+    k_z, k_id, k_pos: [cap] scratch. Insertion sort on the keys themselves:
+    a ray has a few dozen hits, and this is the fastest sort at that size.
     """
-    # step 2: depth, near back faces dropped, sort by (z, disk index)
     nk = 0
     for i in range(n_hits):
         slot = hit_slot[i]
@@ -490,19 +476,41 @@ def _select_surface(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, w
         z = wx * hx + wy * hy + wz * hz
         if back and z < dr[slot]:
             continue
-        k_slot[nk], k_f[nk], k_z[nk], k_id[nk], k_back[nk] = slot, hit_f[i], z, didx[slot], back
-        order[nk] = nk
+        z_i, id_i = z, didx[slot]
+        j = nk - 1
+        while j >= 0 and (k_z[j] > z_i or (k_z[j] == z_i and k_id[j] > id_i)):
+            k_z[j + 1], k_id[j + 1], k_pos[j + 1] = k_z[j], k_id[j], k_pos[j]
+            j -= 1
+        k_z[j + 1], k_id[j + 1], k_pos[j + 1] = z_i, id_i, i
         nk += 1
-    counters[0] = n_hits
-    counters[1] = n_hits - nk
-    _insertion_sort(order, k_z, k_id, nk)
-    # steps 3-5: surfaces front to back; `merged_from` is where the merged small surfaces began
+    for k in range(nk):
+        i = k_pos[k]
+        slot = hit_slot[i]
+        for a in range(3):
+            sd[k, _C + a] = dc[slot, a]
+            sd[k, _N + a] = dn[slot, a]
+        sd[k, _R] = dr[slot]
+        sd[k, _F] = hit_f[i]
+        sid[k] = k_id[k]
+        sback[k] = (dc[slot, 0] - ox) * dn[slot, 0] + (dc[slot, 1] - oy) * dn[slot, 1] + (dc[slot, 2] - oz) * dn[slot, 2] >= 0.0
+    return nk
+
+
+@njit(cache=True)
+def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
+    """Steps 3-5 on the nk sorted hits of one ray.
+
+    Returns (lo, hi, total): the accepted surface is sorted positions lo..hi
+    with weight normaliser ``total``; lo = hi = -1 if unsupported (step 6).
+    ``arcs`` [2, 3] is scratch for `_covers`; ``counters`` [5] gets merged
+    (2), small accepted (3) and zero-weight (4) surfaces added.
+    """
     first = 0
-    merged_from = 0
+    merged_from = 0  # start of the small surfaces merged into the current one
     while first < nk:
-        end = _surface_end(first, nk, order, k_slot, k_back, dc, dn, dr)
+        end = _surface_end(first, nk, sd, sback)
         if end < nk and end - merged_from < SMALL_SURFACE_LIMIT:
-            if _covers(merged_from, end, order, k_slot, k_f, dc, dn, dr, ox, oy, oz, wx, wy, wz, arcs[0], arcs[1]):
+            if _covers(merged_from, end, sd, ox, oy, oz, wx, wy, wz, arcs[0], arcs[1]):
                 counters[3] += 1
             else:
                 counters[2] += 1
@@ -510,7 +518,7 @@ def _select_surface(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, w
                 continue
         total = 0.0
         for i in range(merged_from, end):
-            total += 1.0 - k_f[order[i]]
+            total += 1.0 - sd[i, _F]
         if total > 0.0:
             return merged_from, end, total
         counters[4] += 1
@@ -531,12 +539,12 @@ def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
         hit_t = np.empty(hit_cap)
         hit_f = np.empty(hit_cap)
         hit_dist = np.empty(hit_cap)
-        k_slot = np.empty(hit_cap, np.int64)
-        k_f = np.empty(hit_cap)
         k_z = np.empty(hit_cap)
         k_id = np.empty(hit_cap, np.int64)
-        k_back = np.empty(hit_cap, np.bool_)
-        order = np.empty(hit_cap, np.int64)
+        k_pos = np.empty(hit_cap, np.int64)
+        sd = np.empty((hit_cap, 8))
+        sback = np.empty(hit_cap, np.bool_)
+        sid = np.empty(hit_cap, np.int64)
         arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
         for r in range(c * _CHUNK, min(n_rays, (c + 1) * _CHUNK)):
             ox, oy, oz = orig[r, 0], orig[r, 1], orig[r, 2]
@@ -546,26 +554,26 @@ def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
                                    hit_slot, hit_t, hit_f, hit_dist, hit_cap)
             for q in range(5):
                 counters[r, q] = 0
+            counters[r, 0] = n_hits  # on overflow, the retry sizes its buffers from this
             supported[r] = False
             if n_hits > hit_cap:
-                counters[r, 0] = n_hits  # the retry sizes its buffers from this
                 out_cnt[r] = -1
                 continue
-            lo, hi, total = _select_surface(n_hits, hit_slot, hit_f, dc, dn, dr, didx,
-                                            ox, oy, oz, wx, wy, wz,
-                                            k_slot, k_f, k_z, k_id, k_back, order, arcs, counters[r])
+            nk = _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
+                              k_z, k_id, k_pos, sd, sback, sid)
+            counters[r, 1] = n_hits - nk
+            lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters[r])
             if lo < 0:
                 out_cnt[r] = 0
                 continue
             supported[r] = True
             n_out = 0
             for i in range(lo, hi):
-                k = order[i]
-                if k_back[k]:
+                if sback[i]:
                     continue  # colour 0: in the normaliser, not in the output
                 if n_out < out_cap:
-                    out_idx[r, n_out] = k_id[k]
-                    out_w[r, n_out] = (1.0 - k_f[k]) / total
+                    out_idx[r, n_out] = sid[i]
+                    out_w[r, n_out] = (1.0 - sd[i, _F]) / total
                 n_out += 1
             out_cnt[r] = n_out if n_out <= out_cap else -1
 

@@ -1,0 +1,191 @@
+"""Per-vertex shading of Lambertian paths, fused in numba: emission, NEE with MIS, BSDF sampling.
+
+One call shades every live path vertex of a wavefront bounce (pbrt-v4's
+``PathIntegrator::Li`` loop body, vectorised over paths). Fusing it into one
+parallel kernel is 3-4x faster than ~150 small torch operations per bounce
+(measured with ``scripts/bench_path.py``), and per-ray scalar code reads like
+the textbook formulas:
+
+- emitted radiance, one-sided along the face normal unless two-sided;
+- next-event estimation: an emitter triangle chosen by power, a uniform point
+  on it, solid-angle pdf p_w = p_A |x - y|^2 / |cos theta_y| (pbrt-v4 eq. 4.12);
+- Veach's power heuristic (Veach 1997, eq. 9.13) between NEE and cosine BSDF
+  sampling, pdf cos theta / pi;
+- Russian roulette with survival probability max(beta) (pbrt-v4 section 13.1.1);
+- ray origins offset off the surface by Waechter and Binder's method
+  ("A fast and robust method for avoiding self-intersection", Ray Tracing
+  Gems ch. 6): int_scale ULPs (of float32, Embree's precision) along the
+  normal, or float_scale scene units near the origin.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+INT_SCALE = 256.0
+ORIGIN = 1.0 / 32.0
+FLOAT_SCALE = 1.0 / 65536.0
+INV_PI = 1.0 / math.pi
+
+# estimator codes
+MIS, LIGHT_ONLY, BSDF_ONLY = 0, 1, 2
+CAMERA_RAY = -1.0  # pdf_prev of a camera ray: its emission is always counted, unweighted
+
+
+@numba.njit(cache=True, inline="always")
+def offset_coord(p: float, n: float, scale: float) -> float:
+    """Waechter-Binder offset of one coordinate along n (in float64, then rounded by the caller).
+
+    Moving by INT_SCALE * n float32 ULPs of p equals the integer-reinterpret
+    trick of the paper; within ORIGIN * scale of 0, where ULPs vanish, move by
+    FLOAT_SCALE * scale * n instead (scale-aware: ``scale`` is the scene size).
+    """
+    a = abs(p)
+    if a < ORIGIN * scale:
+        return p + FLOAT_SCALE * scale * n
+    _, e = math.frexp(a)  # a = m 2^e, 0.5 <= m < 1: float32 ULP = 2^(e - 24)
+    return p + n * INT_SCALE * math.ldexp(1.0, e - 24)
+
+
+@numba.njit(cache=True, parallel=True)
+def offset_points(p, n, scale, out):
+    """out[r] = p[r] offset along n[r] (see :func:`offset_coord`); p, n, out: [R, 3] float64."""
+    for r in numba.prange(p.shape[0]):
+        for c in range(3):
+            out[r, c] = offset_coord(p[r, c], n[r, c], scale)
+
+
+@numba.njit(cache=True, inline="always")
+def power_heuristic(pa: float, pb: float) -> float:
+    a2, b2 = pa * pa, pb * pb
+    return a2 / (a2 + b2) if a2 > 0.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _search_cdf(cdf, u: float) -> int:
+    """Smallest i with u < cdf[i] (inverse-cdf sampling of a discrete distribution)."""
+    lo, hi = 0, cdf.shape[0] - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if u < cdf[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@numba.njit(cache=True, parallel=True)
+def shade_vertices(
+    pos, face_n, d_in, prim, t_in, pdf_prev, beta, u,
+    albedo, emission, two_sided, pdf_area_face,
+    em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area,
+    scale, estimator, do_nee, do_extend, rr,
+    emit_out, nee_o, nee_d, nee_tmax, nee_val, next_o, next_d, next_beta, next_pdf, alive,
+):
+    """Shade L path vertices (all arrays float64 unless noted; outputs are written, not accumulated).
+
+    Inputs per vertex: pos, face_n (unit face normal), d_in (unit direction the
+    path arrived along) [L, 3]; prim [L] int64; t_in [L] distance travelled;
+    pdf_prev [L] solid-angle pdf of the BSDF sample that made the ray
+    (CAMERA_RAY for camera rays); beta [L, 3] throughput; u [L, 6] uniforms
+    (NEE: 3, direction: 2, roulette: 1). Scene tables are per face [F, ...] and
+    per emitter [E, ...].
+
+    Outputs: emit_out [L, 3] = beta Le w_bsdf at this vertex; a shadow ray
+    (nee_o, nee_d, nee_tmax > 0 when it is needed) carrying nee_val [L, 3] =
+    beta f Le cos_x / p_w w_light if unoccluded; the continuation ray next_o,
+    next_d with throughput next_beta, its pdf next_pdf, and alive [L] bool.
+    """
+    for r in numba.prange(pos.shape[0]):
+        f = prim[r]
+        dn = face_n[r, 0] * d_in[r, 0] + face_n[r, 1] * d_in[r, 1] + face_n[r, 2] * d_in[r, 2]
+        sgn = 1.0 if dn < 0.0 else -1.0  # shading normal on the side the path came from
+        nx, ny, nz = sgn * face_n[r, 0], sgn * face_n[r, 1], sgn * face_n[r, 2]
+
+        # 1. emission at this vertex, MIS-weighted against light sampling
+        w = 0.0
+        if dn < 0.0 or two_sided[f]:
+            if pdf_prev[r] == CAMERA_RAY or estimator == BSDF_ONLY:
+                w = 1.0
+            elif estimator == MIS and pdf_area_face[f] > 0.0:
+                p_light = pdf_area_face[f] * t_in[r] * t_in[r] / max(abs(dn), 1e-300)
+                w = power_heuristic(pdf_prev[r], p_light)
+            elif estimator == MIS:
+                w = 1.0
+        for c in range(3):
+            emit_out[r, c] = beta[r, c] * emission[f, c] * w
+
+        # 2. next-event estimation
+        nee_tmax[r] = 0.0
+        for c in range(3):
+            nee_val[r, c] = 0.0
+        if do_nee:
+            e = _search_cdf(em_cdf, u[r, 0])
+            su = math.sqrt(u[r, 1])
+            b1, b2 = u[r, 2] * su, 1.0 - su
+            b0 = 1.0 - b1 - b2
+            yx = b0 * em_vertices[e, 0, 0] + b1 * em_vertices[e, 1, 0] + b2 * em_vertices[e, 2, 0]
+            yy = b0 * em_vertices[e, 0, 1] + b1 * em_vertices[e, 1, 1] + b2 * em_vertices[e, 2, 1]
+            yz = b0 * em_vertices[e, 0, 2] + b1 * em_vertices[e, 1, 2] + b2 * em_vertices[e, 2, 2]
+            lx, ly, lz = yx - pos[r, 0], yy - pos[r, 1], yz - pos[r, 2]
+            dist2 = lx * lx + ly * ly + lz * lz
+            if dist2 > 0.0:
+                inv = 1.0 / math.sqrt(dist2)
+                lx, ly, lz = lx * inv, ly * inv, lz * inv
+                cos_x = nx * lx + ny * ly + nz * lz
+                cos_y_s = -(em_normal[e, 0] * lx + em_normal[e, 1] * ly + em_normal[e, 2] * lz)
+                cos_y = abs(cos_y_s) if em_two_sided[e] else cos_y_s
+                if cos_x > 0.0 and cos_y > 0.0:
+                    p_light = em_pdf_area[e] * dist2 / cos_y
+                    wl = power_heuristic(p_light, cos_x * INV_PI) if estimator == MIS else 1.0
+                    k = cos_x / p_light * wl * INV_PI
+                    for c in range(3):
+                        nee_val[r, c] = beta[r, c] * albedo[f, c] * em_emission[e, c] * k
+                    # shadow segment between the two offset points
+                    ls = 1.0 if cos_y_s > 0.0 else -1.0
+                    ox, oy, oz = offset_coord(pos[r, 0], nx, scale), offset_coord(pos[r, 1], ny, scale), offset_coord(pos[r, 2], nz, scale)
+                    ex = offset_coord(yx, ls * em_normal[e, 0], scale)
+                    ey = offset_coord(yy, ls * em_normal[e, 1], scale)
+                    ez = offset_coord(yz, ls * em_normal[e, 2], scale)
+                    sx, sy, sz = ex - ox, ey - oy, ez - oz
+                    slen = math.sqrt(sx * sx + sy * sy + sz * sz)
+                    if slen > 0.0:
+                        nee_o[r, 0], nee_o[r, 1], nee_o[r, 2] = ox, oy, oz
+                        nee_d[r, 0], nee_d[r, 1], nee_d[r, 2] = sx / slen, sy / slen, sz / slen
+                        nee_tmax[r] = slen
+
+        # 3. cosine BSDF sampling (Malley's method) and Russian roulette; f cos / pdf = rho
+        alive[r] = False
+        if do_extend:
+            rad = math.sqrt(u[r, 3])
+            phi = 2.0 * math.pi * u[r, 4]
+            lx_, ly_, lz_ = rad * math.cos(phi), rad * math.sin(phi), math.sqrt(max(0.0, 1.0 - u[r, 3]))
+            # Duff et al. 2017 orthonormal basis around n
+            s = 1.0 if nz >= 0.0 else -1.0
+            a = -1.0 / (s + nz)
+            bb = nx * ny * a
+            tx, ty, tz = 1.0 + s * nx * nx * a, s * bb, -s * nx
+            bx, by, bz = bb, s + ny * ny * a, -ny
+            wx = lx_ * tx + ly_ * bx + lz_ * nx
+            wy = lx_ * ty + ly_ * by + lz_ * ny
+            wz = lx_ * tz + ly_ * bz + lz_ * nz
+            q = 0.0
+            for c in range(3):
+                next_beta[r, c] = beta[r, c] * albedo[f, c]
+                q = max(q, next_beta[r, c])
+            survive = q > 0.0
+            if rr and survive:
+                q = min(q, 1.0)
+                survive = u[r, 5] < q
+                for c in range(3):
+                    next_beta[r, c] /= q
+            if survive:
+                alive[r] = True
+                next_d[r, 0], next_d[r, 1], next_d[r, 2] = wx, wy, wz
+                next_o[r, 0] = offset_coord(pos[r, 0], nx, scale)
+                next_o[r, 1] = offset_coord(pos[r, 1], ny, scale)
+                next_o[r, 2] = offset_coord(pos[r, 2], nz, scale)
+                next_pdf[r] = max(lz_, 0.0) * INV_PI
