@@ -294,7 +294,6 @@ def test_segment_query_matches_bruteforce():
     res = query_disks_segments(build_disk_bvh(h, n, r), o, e, eps, cap=2)
     length = np.linalg.norm(e - o, axis=1)
     d = (e - o) / length[:, None]
-    t = np.einsum("mk,sk->sm", n, h)[None, 0] * 0  # placeholder shape [S, M]
     t = ((h[None] - o[:, None]) * n[None]).sum(-1) / (d @ n.T)
     q = o[:, None] + t[..., None] * d[:, None]
     dist = np.linalg.norm(q - h[None], axis=-1)

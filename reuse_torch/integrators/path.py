@@ -90,11 +90,13 @@ def path_radiance(
             break
         u = rng.uniform(key, torch.from_numpy(sample[live]), dim0 + DIMS_PER_BOUNCE * depth, DIMS_PER_BOUNCE).numpy()
         do_more = depth + 2 <= segments
+        # light-only: the next vertex adds only NEE, which needs one more segment
+        do_extend = do_more if code != shading.LIGHT_ONLY else depth + 3 <= segments
         o3 = [np.empty((L, 3)) for _ in range(7)]  # emit, nee_o, nee_d, nee_val, next_o, next_d, next_beta
         nee_tmax, next_pdf, alive = np.empty(L), np.empty(L), np.empty(L, bool)
         shading.shade_vertices(
             pos, face_n, d, prim, t, pdf_prev, beta, u, *tables, tracer.scale, code,
-            do_more and code != shading.BSDF_ONLY, do_more, depth + 1 >= rr_depth,
+            do_more and code != shading.BSDF_ONLY, do_extend, depth + 1 >= rr_depth,
             o3[0], o3[1], o3[2], nee_tmax, o3[3], o3[4], o3[5], o3[6], next_pdf, alive,
         )
         # vertex 0's emission is seen directly; vertex k >= 1's closes a path scattered k times
@@ -160,16 +162,20 @@ class PixelAccumulator:
 
     def add(self, pixels: torch.Tensor, values: dict[str, torch.Tensor], spp: int, squared_of: str) -> None:
         for k, v in values.items():
-            block = v.reshape(len(pixels), spp, 3)
-            acc = torch.zeros(len(pixels), 3, dtype=torch.float64)
-            for s in range(spp):
-                acc += block[:, s]
-            self.sum[k][pixels] = acc
-        block = values[squared_of].reshape(len(pixels), spp, 3)
-        acc = torch.zeros(len(pixels), 3, dtype=torch.float64)
-        for s in range(spp):
-            acc += block[:, s] ** 2
-        self.sum_sq[pixels] = acc
+            self.sum[k][pixels] = sum_samples(v.reshape(len(pixels), spp, 3))
+        self.sum_sq[pixels] = sum_samples(values[squared_of].reshape(len(pixels), spp, 3) ** 2)
+
+
+def sum_samples(block: torch.Tensor) -> torch.Tensor:
+    """[P, C] float64 sums over the sample axis of block [P, S, C], sequential in s.
+
+    The order of additions is fixed per pixel, so the sums do not depend on how
+    many pixels a chunk holds (a library reduction may change its order with the shape).
+    """
+    acc = torch.zeros(block.shape[0], block.shape[2], dtype=torch.float64)
+    for s in range(block.shape[1]):
+        acc += block[:, s]
+    return acc
 
 
 def pixel_chunks(num_pixels: int, spp: int, rays_per_chunk: int):

@@ -1,10 +1,11 @@
 """ILFR pass 2: the faithful "all disks hit by a ray" query and its surface selection.
 
 Implements `ilfr.md`, "Pass 2: reconstruction ray query", steps 1-6, on a BVH
-over the disks' exact bounding boxes, compiled with numba (design.md, "Measured
-on this kind of machine": ~1 M rays/s on 2 cores, exact). The same traversal
-answers the segment query that shrinks the radii (`ilfr.md`, "Disk radius";
-used by :mod:`reuse_torch.reuse.disks`).
+over the disks' exact bounding boxes (leaves of 16), compiled with numba and
+parallel over rays: the approach design.md ("Measured on this kind of
+machine") found fastest among the exact ones. The same traversal answers the
+segment query that shrinks the radii (`ilfr.md`, "Disk radius"; used by
+:mod:`reuse_torch.reuse.disks`).
 
 Notation (shapes in brackets): M disks with centres h [M, 3], unit normals
 n [M, 3] facing their pass-1 origin, radii R [M]; a ray has origin x [3] (already
@@ -23,7 +24,7 @@ Per ray, in order:
    otherwise it merges into the next surface;
 5. weights (1 - f) normalised over the accepted surface, back faces included
    in the normaliser with colour 0; zero total weight moves on to the next
-   surface;
+   surface (kept for fidelity: with f < 1 strict every weight is > 0);
 6. no accepted surface: the ray is unsupported.
 
 The output is CSR, ready for `A_{p,k}` / `B_{p,k}` accumulation (method.md
@@ -41,8 +42,9 @@ Spec choices (documented here once, tested in tests/test_disk_query.py):
 * Step 4, "projected footprints cover the ray": the reference code projects
   each disk, shrunk by 0.5/0.6/0.7 for 1/2/3 disks, onto a plane across the
   ray and asks whether the ray lies inside the convex hull of the projected
-  shapes (it approximates each projected ellipse by 8 points). We take the
-  exact version of that test: the ray is covered iff it lies inside the
+  shapes (it approximates each projected ellipse by 8 points; its per-disk
+  perspective scale does not change the answer). We take the exact version
+  of that test: the ray is covered iff it lies inside the
   convex hull of the union of the shrunken disks' footprints projected along
   w, i.e. iff no plane containing the ray's line has all the shrunken disks
   strictly on one side. For one disk this is exactly f < 0.5 (the ray passes
@@ -462,10 +464,11 @@ def _covers(lo, hi, sd, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
 
 
 @njit(cache=True)
-def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz, k_z, k_id, k_pos, sd, sback, sid):
+def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
+                 k_z, k_pos, sd, sback, sid):
     """Step 2: drop near back faces, sort by (z, disk index), gather into sd/sback/sid. Returns n kept.
 
-    k_z, k_id, k_pos: [cap] scratch. Insertion sort on the keys themselves:
+    k_z, k_pos: [cap] scratch. Insertion sort on the keys themselves:
     a ray has a few dozen hits, and this is the fastest sort at that size.
     """
     nk = 0
@@ -478,10 +481,10 @@ def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, 
             continue
         z_i, id_i = z, didx[slot]
         j = nk - 1
-        while j >= 0 and (k_z[j] > z_i or (k_z[j] == z_i and k_id[j] > id_i)):
-            k_z[j + 1], k_id[j + 1], k_pos[j + 1] = k_z[j], k_id[j], k_pos[j]
+        while j >= 0 and (k_z[j] > z_i or (k_z[j] == z_i and sid[j] > id_i)):
+            k_z[j + 1], sid[j + 1], k_pos[j + 1], sback[j + 1] = k_z[j], sid[j], k_pos[j], sback[j]
             j -= 1
-        k_z[j + 1], k_id[j + 1], k_pos[j + 1] = z_i, id_i, i
+        k_z[j + 1], sid[j + 1], k_pos[j + 1], sback[j + 1] = z_i, id_i, i, back
         nk += 1
     for k in range(nk):
         i = k_pos[k]
@@ -491,8 +494,6 @@ def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, 
             sd[k, _N + a] = dn[slot, a]
         sd[k, _R] = dr[slot]
         sd[k, _F] = hit_f[i]
-        sid[k] = k_id[k]
-        sback[k] = (dc[slot, 0] - ox) * dn[slot, 0] + (dc[slot, 1] - oy) * dn[slot, 1] + (dc[slot, 2] - oz) * dn[slot, 2] >= 0.0
     return nk
 
 
@@ -540,7 +541,6 @@ def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
         hit_f = np.empty(hit_cap)
         hit_dist = np.empty(hit_cap)
         k_z = np.empty(hit_cap)
-        k_id = np.empty(hit_cap, np.int64)
         k_pos = np.empty(hit_cap, np.int64)
         sd = np.empty((hit_cap, 8))
         sback = np.empty(hit_cap, np.bool_)
@@ -560,7 +560,7 @@ def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
                 out_cnt[r] = -1
                 continue
             nk = _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
-                              k_z, k_id, k_pos, sd, sback, sid)
+                              k_z, k_pos, sd, sback, sid)
             counters[r, 1] = n_hits - nk
             lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters[r])
             if lo < 0:
@@ -671,6 +671,8 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
     w = _as_f64(directions, "directions")
     if o.shape != w.shape:
         raise ValueError(f"origins {o.shape} and directions {w.shape} differ")
+    if len(w) and np.abs((w * w).sum(1) - 1.0).max() > 1e-6:
+        raise ValueError("directions must be unit vectors (t and the depth z are distances)")
     n = o.shape[0]
     supported = np.zeros(n, bool)
     counters = np.zeros((n, 5), np.int32)
@@ -687,7 +689,8 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
             cap = _next_pow2(max(int(ctr[retry_rows, 0].max()), hit_cap))
             r_idx, r_w, r_cnt, r_sup, r_ctr = _run_rays(bvh, o[b0:b1][retry_rows], w[b0:b1][retry_rows],
                                                          eps, cap, cap)
-            assert (r_cnt >= 0).all()
+            if (r_cnt < 0).any():
+                raise RuntimeError("disk query: a re-run ray overflowed buffers sized from its own hit count")
             cnt[retry_rows], sup[retry_rows], ctr[retry_rows] = r_cnt, r_sup, r_ctr
             retry = (r_idx, r_w)
             n_retried += len(retry_rows)
@@ -748,7 +751,8 @@ def query_disks_segments(bvh: DiskBVH, origins, ends, eps: float, *, cap: int = 
         if len(retry_rows):
             c2 = _next_pow2(int(cnt[retry_rows].max()))
             r_idx, r_t, r_d, r_cnt = run(o[sl][retry_rows], w[sl][retry_rows], tmax[sl][retry_rows], c2)
-            assert (r_cnt <= c2).all()
+            if (r_cnt > c2).any():
+                raise RuntimeError("segment query: a re-run segment overflowed a buffer sized from its hit count")
         # two passes of the same scatter: (idx, t) then (idx, dist)
         _, a, b = _assemble(cnt, (idx, tt), retry_rows, (r_idx, r_t))
         _, _, d = _assemble(cnt, (idx, dd), retry_rows, (r_idx, r_d))

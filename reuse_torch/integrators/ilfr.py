@@ -1,0 +1,416 @@
+"""Indirect light field reconstruction (ILFR) as sparse reuse matrices.
+
+Lehtinen, Aila, Laine, Durand, "Reconstructing the indirect light field for
+global illumination", ACM TOG 31(4), 2012, as specified in ``ilfr.md``, with
+the reconstruction written as I = direct + A psi / N_s (``method.md``).
+
+- Pass 1 (:func:`sample_indirect`): per pixel M_p jittered camera rays, one
+  cosine-weighted secondary ray each; each secondary hit h becomes a disk
+  (centre h, normal facing the origin o, value psi).
+- Radii (:func:`reuse_torch.reuse.disks.compute_radii`): 12 anisotropic
+  neighbours, shrunk by the empty pass-1 segments.
+- Pass 2 (:func:`reconstruct`): N jittered rays per pixel; direct light at
+  the primary hit by NEE; one cosine-weighted ray against the disks
+  (:func:`reuse_torch.reuse.disk_query.query_disks`); the per-ray weights are
+  folded into the pixel matrices A, B chunk by chunk.
+- Recursive filtering (:func:`recursive_filter`, optional): psi_s <- direct_s
+  + rho_s mean(L~ of 16 gather rays), Jacobi, ``passes`` times.
+
+One deliberate difference from ilfr.md, step 3 of pass 1: psi_k excludes the
+emission at h. Pass 2 estimates all direct light at the primary hit by NEE,
+so a reconstruction ray that reached an emitter's disk would count that light
+twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .. import rng
+from ..reuse.disk_query import build_disk_bvh, query_disks
+from ..reuse.disks import compute_radii
+from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
+from ..sampling import cosine_hemisphere
+from ..scene.scene import Scene
+from ..tracer import Hits, Tracer
+from .path import Render, path_radiance, sum_samples
+
+SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 16 M per pixel
+
+
+# --------------------------------------------------------------------------- pass 1
+@dataclass
+class IndirectSamples:
+    """The cached indirect light samples of pass 1 (the disks, before radii).
+
+    centre [M, 3] (h), normal [M, 3] (n_h, facing the origin), origin [M, 3]
+    (o), psi [M, 3] (radiance leaving h toward o, emission excluded),
+    psi_direct [M, 3] (its once-scattered part), rho_h [M, 3] (albedo at h),
+    rho_o [M, 3] (albedo at o), pixel [M] int64 (source pixel), psi_var
+    [M, 3] or None (Var[psi_k] estimated from two independent sub-paths).
+    ``rays`` [P] int64 counts the pass-1 camera rays spawned per pixel (M_p,
+    escaped ones included); ``escaped`` the secondary rays that hit nothing.
+    """
+
+    centre: np.ndarray
+    normal: np.ndarray
+    origin: np.ndarray
+    psi: np.ndarray
+    psi_direct: np.ndarray
+    rho_h: np.ndarray
+    rho_o: np.ndarray
+    pixel: np.ndarray
+    psi_var: np.ndarray | None
+    rays: np.ndarray
+    escaped: int = 0
+    primary_missed: int = 0
+
+    @property
+    def num_samples(self) -> int:
+        return len(self.pixel)
+
+    def pooled(self, other: "IndirectSamples") -> "IndirectSamples":
+        """Both sample sets as one (stage-1 and stage-2 samples pooled)."""
+        def cat(a, b):
+            return None if a is None or b is None else np.concatenate([a, b])
+        names = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "pixel", "psi_var")
+        return IndirectSamples(**{k: cat(getattr(self, k), getattr(other, k)) for k in names},
+                               rays=self.rays + other.rays, escaped=self.escaped + other.escaped,
+                               primary_missed=self.primary_missed + other.primary_missed)
+
+
+def indirect_mask(scene: Scene, tracer: Tracer, rays_per_axis: int = 2) -> np.ndarray:
+    """[P] bool: pixels whose footprint sees a surface with non-zero albedo.
+
+    The others (sky, black emitters) need no indirect samples. Probed with a
+    stratified k x k grid of camera rays per pixel, so edge pixels partly
+    covered by geometry count as covered.
+    """
+    cam = scene.camera
+    k = rays_per_axis
+    pix = torch.arange(cam.num_pixels).repeat_interleave(k * k)
+    g = (torch.arange(k * k) % k, torch.arange(k * k) // k)
+    jit = torch.stack([(g[0] + 0.5) / k, (g[1] + 0.5) / k], 1).repeat(cam.num_pixels, 1).to(torch.float64)
+    hits = tracer.intersect(*cam.generate_rays(pix, jit))
+    ok = hits.mask & (scene.albedo()[hits.prim.clamp_min(0)].amax(1) > 0)
+    return ok.reshape(-1, k * k).any(1).numpy()
+
+
+def _surface_frame(scene: Scene, hits: Hits, incoming: torch.Tensor):
+    """(positions, normals facing the incoming rays, albedo) of valid hits."""
+    n = torch.where(((hits.normal * incoming).sum(1) < 0)[:, None], hits.normal, -hits.normal)
+    return hits.position, n, scene.albedo()[hits.prim.clamp_min(0)]
+
+
+def sample_indirect(
+    scene: Scene,
+    tracer: Tracer,
+    counts: np.ndarray,
+    seed: int,
+    tag: int = rng.PASS_INDIRECT,
+    rr_depth: int = 5,
+    psi_variance: bool = False,
+    progress: bool = False,
+    samples_per_chunk: int = 1 << 17,
+) -> IndirectSamples:
+    """Pass 1: ``counts[p]`` indirect light samples from pixel p (ilfr.md, "Pass 1").
+
+    psi_k is the path-traced radiance leaving h_k toward o_k (NEE + MIS and
+    Russian roulette from vertex ``rr_depth``), emission at h excluded (see the
+    module docstring). With ``psi_variance`` each psi_k is the mean of two
+    independent sub-paths a, b and Var[psi_k] = (a - b)^2 / 4.
+    """
+    counts = np.asarray(counts, np.int64)
+    P = scene.camera.num_pixels
+    if counts.shape != (P,) or (counts < 0).any():
+        raise ValueError(f"counts must be [P={P}] non-negative integers")
+    key = rng.stream_key(seed, tag)
+    key2 = rng.stream_key(seed, tag, 1)
+    pixel_all = np.repeat(np.arange(P), counts)
+    j_all = np.arange(len(pixel_all)) - np.repeat(np.cumsum(counts) - counts, counts)
+    parts, escaped, missed = [], 0, 0
+    starts = range(0, len(pixel_all), samples_per_chunk)
+    for s0 in tqdm(starts, desc="ILFR pass 1", disable=not progress, unit="chunk"):
+        pix = torch.from_numpy(pixel_all[s0 : s0 + samples_per_chunk])
+        sid = pix * SAMPLE_STRIDE + torch.from_numpy(j_all[s0 : s0 + samples_per_chunk])
+        o_cam, d_cam = scene.camera.generate_rays(pix, rng.uniform(key, sid, 0, 2))
+        prim = tracer.intersect(o_cam, d_cam)
+        x, n, rho_o = _surface_frame(scene, prim, d_cam)
+        ok = prim.mask & (rho_o.amax(1) > 0)
+        missed += int((~prim.mask).sum())
+        idx = torch.nonzero(ok).flatten()
+        x, n, rho_o, pix, sid = x[idx], n[idx], rho_o[idx], pix[idx], sid[idx]
+        d2 = cosine_hemisphere(rng.uniform(key, sid, 2, 2), n)
+        o2 = tracer.offset_origin(x, n)
+        sec = tracer.intersect(o2, d2)
+        escaped += int((~sec.mask).sum())
+        keep = torch.nonzero(sec.mask).flatten()
+        sec, o2, d2, x, rho_o, pix, sid = sec.select(keep), o2[keep], d2[keep], x[keep], rho_o[keep], pix[keep], sid[keep]
+        h, n_h, rho_h = _surface_frame(scene, sec, d2)
+        L = path_radiance(scene, tracer, o2, d2, key, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
+        psi, psi_d, var = L.direct + L.indirect, L.direct, None
+        if psi_variance:
+            L2 = path_radiance(scene, tracer, o2, d2, key2, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
+            b = L2.direct + L2.indirect
+            var = ((psi - b) ** 2 / 4).numpy()
+            psi, psi_d = (psi + b) / 2, (L.direct + L2.direct) / 2
+        parts.append(dict(centre=h.numpy(), normal=n_h.numpy(), origin=x.numpy(), psi=psi.numpy(),
+                          psi_direct=psi_d.numpy(), rho_h=rho_h.numpy(), rho_o=rho_o.numpy(),
+                          pixel=pix.numpy(), psi_var=var))
+    names = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "pixel", "psi_var")
+    empty = dict(centre=np.zeros((0, 3)), normal=np.zeros((0, 3)), origin=np.zeros((0, 3)), psi=np.zeros((0, 3)),
+                 psi_direct=np.zeros((0, 3)), rho_h=np.zeros((0, 3)), rho_o=np.zeros((0, 3)),
+                 pixel=np.zeros(0, np.int64), psi_var=np.zeros((0, 3)) if psi_variance else None)
+    parts = parts or [empty]
+    cat = {k: (None if parts[0][k] is None else np.concatenate([p[k] for p in parts])) for k in names}
+    return IndirectSamples(**cat, rays=counts.copy(), escaped=escaped, primary_missed=missed)
+
+
+# --------------------------------------------------------------------------- disks
+@dataclass
+class Disks:
+    """Pass-1 samples with their radii [M] and the BVH over them."""
+
+    samples: IndirectSamples
+    radii: np.ndarray
+    bvh: object = field(repr=False, default=None)
+
+    @staticmethod
+    def build(samples: IndirectSamples, eps: float, r_max: float | None = None) -> "Disks":
+        s = samples
+        radii = compute_radii(s.centre, s.normal, s.origin, eps, r_max=r_max) if s.num_samples else np.zeros(0)
+        bvh = build_disk_bvh(s.centre, s.normal, radii) if s.num_samples else None
+        return Disks(s, radii, bvh)
+
+
+# --------------------------------------------------------------------------- pass 2
+@dataclass
+class Reconstruction:
+    """Pass-2 result: direct light [P, 3], per-pixel terms, N_s [P], counters, and the
+    reuse matrices themselves when asked for (``keep_matrices``)."""
+
+    direct: np.ndarray
+    terms: PixelTerms
+    n_support: np.ndarray
+    matrices: ReuseMatrices | None
+    rays: int
+    unsupported_rays: int
+    fallback_pixels: int
+    disk_hits: int
+    time_s: float
+
+    fallback_mask: np.ndarray  # [P] bool: pixels whose row is their pass-1 estimate
+
+    def supported_fraction(self, n: int) -> np.ndarray:
+        """[P] N_s / N of the pixels (fallback pixels: 0)."""
+        frac = self.n_support / n
+        frac[self.fallback_mask] = 0.0
+        return frac
+
+
+def _fallback_rows(samples: IndirectSamples, pixels: np.ndarray):
+    """Each pixel's own pass-1 samples as CSR (ptr, sample index, rho_o, pass-1 ray count)."""
+    order = np.argsort(samples.pixel, kind="stable")
+    by_pixel = samples.pixel[order]
+    lo = np.searchsorted(by_pixel, pixels, side="left")
+    hi = np.searchsorted(by_pixel, pixels, side="right")
+    ptr = np.zeros(len(pixels) + 1, np.int64)
+    np.cumsum(hi - lo, out=ptr[1:])
+    idx = np.concatenate([order[a:b] for a, b in zip(lo, hi)]) if len(pixels) else np.zeros(0, np.int64)
+    return ptr, idx.astype(np.int64), samples.rho_o[idx], samples.rays[pixels]
+
+
+def reconstruct(
+    scene: Scene,
+    tracer: Tracer,
+    disks: Disks,
+    n: int,
+    seed: int,
+    psi: np.ndarray | None = None,
+    psi_var: np.ndarray | None = None,
+    keep_matrices: bool = False,
+    tag: int = rng.PASS_RECONSTRUCT,
+    progress: bool = False,
+    rays_per_chunk: int = 1 << 17,
+) -> Reconstruction:
+    """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (ilfr.md, "Pass 2").
+
+    Direct light at the primary hit x by NEE (and emission seen at x); one
+    cosine-weighted ray from x against the disks. A camera ray that sees no
+    surface (or a black one), and a reconstruction ray that leaves the scene
+    (one Embree query tells), are supported with value 0: pass 1 makes no
+    disks for escaped rays, so without this test open scenes would be biased
+    upward. A ray the disks do not support is left out of N_s; a pixel with
+    no supported ray falls back to its own pass-1 estimate.
+    """
+    t0 = time.perf_counter()
+    cam = scene.camera
+    P = cam.num_pixels
+    key = rng.stream_key(seed, tag)
+    eps = scene.epsilon
+    direct = np.zeros((P, 3))
+    parts: list[ReuseMatrices] = []
+    terms = PixelTerms.empty(P, psi_var is not None)
+    n_support = np.zeros(P)
+    fallback = np.zeros(P, bool)
+    unsupported = hits_total = 0
+    step = max(1, rays_per_chunk // n)
+    chunks = range(0, P, step)
+    bar = tqdm(total=P * n, desc=f"ILFR pass 2 (N={n})", disable=not progress, unit="ray", unit_scale=True)
+    M = disks.samples.num_samples
+    for p0 in chunks:
+        pixels = np.arange(p0, min(P, p0 + step))
+        pix = torch.from_numpy(pixels).repeat_interleave(n)
+        sid = pix * n + torch.arange(n).repeat(len(pixels))
+        o_cam, d_cam = cam.generate_rays(pix, rng.uniform(key, sid, 0, 2))
+        prim = tracer.intersect(o_cam, d_cam)
+        L = path_radiance(scene, tracer, o_cam, d_cam, key, sid, dim0=2, max_depth=2, estimator="light", first_hits=prim)
+        direct[pixels] = sum_samples((L.emitted + L.direct).reshape(len(pixels), n, 3)).numpy() / n
+        x, nx, rho = _surface_frame(scene, prim, d_cam)
+        valid = prim.mask & (rho.amax(1) > 0)
+        rho = torch.where(valid[:, None], rho, 0.0).numpy()
+        R = len(sid)
+        counts = np.zeros(R, np.int64)
+        supported = ~valid.numpy()  # no surface: indirect is 0, and it counts
+        idx_v = torch.nonzero(valid).flatten()
+        disk_idx, weight = np.zeros(0, np.int64), np.zeros(0)
+        if len(idx_v):
+            d = cosine_hemisphere(rng.uniform(key, sid[idx_v], 8, 2), nx[idx_v])
+            o = tracer.offset_origin(x[idx_v], nx[idx_v])
+            # a ray that leaves the scene sees the black sky: supported, L~ = 0 (no disks out there)
+            inside = tracer.intersect(o, d).mask
+            supported[idx_v[~inside].numpy()] = True
+            idx_v, o, d = idx_v[inside], o[inside], d[inside]
+        if len(idx_v) and M > 0:
+            q = query_disks(disks.bvh, o.numpy(), d.numpy(), eps)
+            counts[idx_v.numpy()] = np.diff(q.ray_ptr)
+            supported[idx_v.numpy()] = q.supported
+            disk_idx, weight = q.disk_idx, q.weight
+            hits_total += q.total_hits
+        unsupported += int((~supported).sum())
+        fallback[pixels] = ~supported.reshape(len(pixels), n).any(1)
+        ray_ptr = np.zeros(R + 1, np.int64)
+        np.cumsum(counts, out=ray_ptr[1:])
+        mats = aggregate_pixels(ray_ptr, disk_idx, weight, rho, supported, n, M, _fallback_rows(disks.samples, pixels))
+        t = mats.pixel_terms(psi, psi_var)
+        for name in ("indirect", "heuristic", "V", "C"):
+            if len(getattr(t, name)):
+                getattr(terms, name)[pixels] = getattr(t, name)
+        n_support[pixels] = mats.n_support
+        if keep_matrices:
+            parts.append(mats)
+        bar.update(R)
+    bar.close()
+    mats = ReuseMatrices.concat(parts, M) if keep_matrices else None
+    return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
+                          time.perf_counter() - t0, fallback)
+
+
+# --------------------------------------------------------------------------- recursive filtering
+def recursive_filter(
+    scene: Scene,
+    tracer: Tracer,
+    disks: Disks,
+    seed: int,
+    gather_rays: int = 16,
+    passes: int = 1,
+) -> np.ndarray:
+    """Filtered psi [M, 3] (ilfr.md, "Recursive filtering"): Jacobi updates
+    psi_s <- direct_s + rho_s mean_{supported g} L~_g, with G gather rays per
+    disk cast from h_s + eps n_s through the same disk query. The disk
+    geometry (hence the reconstruction weights) is unchanged.
+    """
+    s = disks.samples
+    M = s.num_samples
+    if M == 0 or passes < 1:
+        return s.psi.copy()
+    key = rng.stream_key(seed, rng.PASS_GATHER)
+    src = torch.arange(M).repeat_interleave(gather_rays)
+    gid = src * gather_rays + torch.arange(gather_rays).repeat(M)
+    nrm = torch.from_numpy(s.normal)[src]
+    o = torch.from_numpy(s.centre)[src] + scene.epsilon * nrm
+    d = cosine_hemisphere(rng.uniform(key, gid, 0, 2), nrm)
+    q = query_disks(disks.bvh, o.numpy(), d.numpy(), scene.epsilon)
+    rows = torch.from_numpy(np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr)))
+    W = torch.sparse_coo_tensor(torch.stack([rows, torch.from_numpy(q.disk_idx)]), torch.from_numpy(q.weight),
+                                size=(len(gid), M)).coalesce().to_sparse_csr()
+    sup = torch.from_numpy(q.supported.reshape(M, gather_rays)).to(torch.float64)
+    n_sup = sup.sum(1, keepdim=True)
+    psi = torch.from_numpy(s.psi)
+    for _ in range(passes):
+        lt = (W @ psi).reshape(M, gather_rays, 3)  # unsupported rays have empty rows: L~ = 0
+        mean = (lt * sup[:, :, None]).sum(1) / n_sup.clamp_min(1)
+        new = torch.from_numpy(s.psi_direct) + torch.from_numpy(s.rho_h) * mean
+        psi = torch.where(n_sup > 0, new, psi)
+    return psi.numpy()
+
+
+# --------------------------------------------------------------------------- the method
+def render_ilfr(
+    scene: Scene,
+    mp: int = 1,
+    n: int = 512,
+    seed: int = 0,
+    rr_depth: int = 5,
+    recursive_passes: int = 0,
+    gather_rays: int = 16,
+    variance_maps: bool = False,
+    r_max_factor: float | None = None,
+    tracer: Tracer | None = None,
+    progress: bool = False,
+    counts: np.ndarray | None = None,
+    **_ignored,
+) -> Render:
+    """ILFR image with uniform M_p = ``mp`` (or explicit per-pixel ``counts``) and N = ``n``.
+
+    Layers: image, direct, indirect, heuristic (H_p), support (N_s / N), and
+    with ``variance_maps`` also V, C (the terms of eq. 3, divided by N_s^2)
+    and predicted_variance = (V + C) / N_s^2.
+    """
+    tracer = tracer or Tracer(scene)
+    cam = scene.camera
+    t0 = time.perf_counter()
+    needs = indirect_mask(scene, tracer)
+    if counts is None:
+        counts = np.where(needs, mp, 0)
+    samples = sample_indirect(scene, tracer, counts, seed, rr_depth=rr_depth, psi_variance=variance_maps, progress=progress)
+    t1 = time.perf_counter()
+    median_r = None
+    disks = Disks.build(samples, scene.epsilon)
+    if r_max_factor is not None and samples.num_samples:
+        median_r = float(np.median(disks.radii))
+        disks = Disks.build(samples, scene.epsilon, r_max=r_max_factor * median_r)
+    t2 = time.perf_counter()
+    psi = recursive_filter(scene, tracer, disks, seed, gather_rays, recursive_passes) if recursive_passes else samples.psi
+    rec = reconstruct(scene, tracer, disks, n, seed, psi=psi, psi_var=samples.psi_var, progress=progress)
+    t3 = time.perf_counter()
+    shape = (cam.height, cam.width, 3)
+    as_image = lambda a, s=shape: torch.from_numpy(np.ascontiguousarray(a)).reshape(s)  # noqa: E731
+    indirect = rec.terms.indirect
+    layers = {
+        "image": as_image(rec.direct + indirect),
+        "direct": as_image(rec.direct),
+        "indirect": as_image(indirect),
+        "heuristic": as_image(rec.terms.heuristic, shape[:2]),
+        "support": as_image(rec.supported_fraction(n), shape[:2]),
+    }
+    if variance_maps:
+        ns2 = np.maximum(rec.n_support, 1)[:, None] ** 2
+        layers["V"] = as_image(rec.terms.V / ns2)
+        layers["C"] = as_image(rec.terms.C / ns2)
+        layers["predicted_variance"] = as_image(rec.terms.predicted_variance(rec.n_support))
+    meta = {
+        "method": "ilfr", "scene": scene.name, "seed": seed, "mp": mp, "n": n, "width": cam.width, "height": cam.height,
+        "indirect_samples": samples.num_samples, "pass1_rays": int(samples.rays.sum()), "escaped": samples.escaped,
+        "pixels_without_indirect": int((~needs).sum()), "recursive_passes": recursive_passes,
+        "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
+        "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
+        "time_pass1_s": t1 - t0, "time_radii_s": t2 - t1, "time_pass2_s": rec.time_s,
+        "time_s": t3 - t0, "nonfinite_samples": 0, "r_max": median_r and r_max_factor * median_r,
+    }
+    return Render(layers, meta)
