@@ -49,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-depth", type=int, default=-1, help="longest path in segments, -1 = unbounded (Mitsuba's convention)")
     r.add_argument("--rr-depth", type=_positive_int, default=5, help="first vertex where Russian roulette may end a path")
     r.add_argument("--estimator", choices=("mis", "bsdf", "light"), default="mis", help="direct light estimator (path)")
+    g = r.add_argument_group("ilfr")
+    g.add_argument("--mp", type=_positive_int, default=1, help="indirect light samples per pixel, M_p (ilfr)")
+    g.add_argument("--n", type=_positive_int, default=512, help="reconstruction rays per pixel, N (ilfr)")
+    g.add_argument("--recursive-passes", type=int, default=0, help="recursive filtering passes, 0 = off (ilfr)")
+    g.add_argument("--gather-rays", type=_positive_int, default=16, help="gather rays per disk for recursive filtering")
+    g.add_argument("--variance-maps", action="store_true", help="also write V_p, C_p and the predicted variance (ilfr)")
     r.add_argument("--out", default="results/render", help="output directory")
     r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<spp>spp_s<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -65,25 +71,43 @@ def cmd_render(args: argparse.Namespace) -> int:
         raise InputError("--method", None, f"unknown method {args.method!r}; known: {sorted(METHODS)}")
     if args.max_depth == 0 or args.max_depth < -1:
         raise InputError("--max-depth", None, f"must be -1 (unbounded) or >= 1, got {args.max_depth}")
+    if args.recursive_passes < 0:
+        raise InputError("--recursive-passes", None, f"must be >= 0, got {args.recursive_passes}")
     scene = get_scene(args.scene, args.width, args.height)
     t0 = time.perf_counter()
-    render = METHODS[args.method](
-        scene, spp=args.spp, seed=args.seed, max_depth=args.max_depth, rr_depth=args.rr_depth,
-        estimator=args.estimator, progress=not args.quiet,
-    )
+    options, rates = METHOD_OPTIONS[args.method](args)
+    render = METHODS[args.method](scene, seed=args.seed, progress=not args.quiet, **options)
     meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source, wall_time_s=time.perf_counter() - t0)
-    stem = args.name or f"{scene.name}_{args.method}_{args.spp}spp_s{args.seed}"
+    stem = args.name or f"{scene.name}_{args.method}_{rates}_s{args.seed}"
     out = Path(args.out) / stem
     written = save_image(out, render.layers, meta)
     if not args.quiet:
-        print(f"{scene.name}: {args.method} {scene.camera.width}x{scene.camera.height} @ {args.spp} spp in "
+        print(f"{scene.name}: {args.method} {scene.camera.width}x{scene.camera.height} ({rates}) in "
               f"{render.metadata['time_s']:.2f} s; mean radiance {render.image.mean().item():.5f}; "
               f"non-finite samples zeroed: {render.metadata['nonfinite_samples']}")
+        if args.method == "ilfr":
+            m = render.metadata
+            print(f"  indirect samples {m['indirect_samples']}, unsupported rays {m['unsupported_rays']} of "
+                  f"{m['reconstruction_rays']}, fallback pixels {m['fallback_pixels']}, "
+                  f"disk hits per ray {m['disk_hits_per_ray']:.1f}")
         for path in written:
             print(f"  wrote {path}")
     return 0
 
 
+def _path_options(args) -> tuple[dict, str]:
+    opts = dict(spp=args.spp, max_depth=args.max_depth, rr_depth=args.rr_depth, estimator=args.estimator)
+    return opts, f"{args.spp}spp"
+
+
+def _ilfr_options(args) -> tuple[dict, str]:
+    opts = dict(mp=args.mp, n=args.n, rr_depth=args.rr_depth, recursive_passes=args.recursive_passes,
+                gather_rays=args.gather_rays, variance_maps=args.variance_maps)
+    rf = f"_rf{args.recursive_passes}" if args.recursive_passes else ""
+    return opts, f"mp{args.mp}_n{args.n}{rf}"
+
+
+METHOD_OPTIONS = {"path": _path_options, "ilfr": _ilfr_options}
 COMMANDS = {"render": cmd_render}
 
 

@@ -19,9 +19,9 @@ from reuse_torch.reuse.disk_query import (
     build_disk_bvh,
     cornell_like_points,
     cornell_like_samples,
+    cosine_directions,
     query_disks,
     query_disks_bruteforce,
-    _cosine_dirs,
 )
 from reuse_torch.reuse.disks import compute_radii
 
@@ -34,7 +34,7 @@ def speedup_over_bruteforce(num_disks: int, num_rays: int = 200, seed: int = 0) 
     bvh = build_disk_bvh(h, n, radii)
     rng = np.random.default_rng(seed + 1)
     x, nx = cornell_like_points(num_rays, rng, eps)
-    w = _cosine_dirs(nx, rng)
+    w = cosine_directions(nx, rng)
     query_disks(bvh, x, w, eps)
     t0 = time.perf_counter()
     fast = query_disks(bvh, x, w, eps)

@@ -22,8 +22,8 @@ from reuse_torch.reuse.disk_query import (
     cornell_like_samples,
     query_disks,
     query_disks_bruteforce,
+    cosine_directions,
     query_disks_segments,
-    _cosine_dirs,
 )
 from reuse_torch.reuse.disks import compute_radii
 
@@ -92,7 +92,7 @@ def test_cornell_like_matches_bruteforce(seed):
     r = compute_radii(h, n, o, eps)
     rng = np.random.default_rng(seed + 10)
     x, nx = cornell_like_points(2000, rng, eps)
-    fast, slow = query_both(h, n, r, x, _cosine_dirs(nx, rng), eps)
+    fast, slow = query_both(h, n, r, x, cosine_directions(nx, rng), eps)
     assert_same(fast, slow)
     assert fast.supported.mean() > 0.9
 

@@ -47,6 +47,26 @@ def test_knn_exact_when_anisotropic_neighbours_are_far_in_euclidean_order(shape)
                                compute_radii_bruteforce(h, n, no_shrink_origins(h, n), EPS), rtol=1e-13, atol=0)
 
 
+def test_knn_ball_fallback_is_exact(monkeypatch):
+    """Rows still unsure after the largest candidate set are redone over a Euclidean ball."""
+    import reuse_torch.reuse.disks as disks
+
+    rng = np.random.default_rng(5)
+    h, n = rng.random((800, 3)), unit(rng.normal(size=(800, 3)))
+    reference = knn_radii(h, n)
+    monkeypatch.setattr(disks, "_KNN_MAX_CAND", 16)  # a single pass of 3k + 4 candidates, then balls
+    calls = []
+
+    class CountingTree(disks.cKDTree):
+        def query_ball_point(self, *args, **kwargs):
+            calls.append(1)
+            return super().query_ball_point(*args, **kwargs)
+
+    monkeypatch.setattr(disks, "cKDTree", CountingTree)
+    np.testing.assert_array_equal(disks.knn_radii(h, n), reference)
+    assert len(calls) > 10
+
+
 def test_knn_radius_by_hand():
     # 13 points on a line along x, normals +z: the anisotropic metric is Euclidean here;
     # the 12 nearest of point 0 (itself included) reach x = 11

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 from typing import Callable
 
+from .ilfr import render_ilfr
 from .path import Render, render_path
 
-METHODS: dict[str, Callable[..., Render]] = {"path": render_path}
+METHODS: dict[str, Callable[..., Render]] = {"path": render_path, "ilfr": render_ilfr}
 
 
 def register_method(name: str):
@@ -19,4 +20,4 @@ def register_method(name: str):
     return deco
 
 
-__all__ = ["METHODS", "Render", "register_method", "render_path"]
+__all__ = ["METHODS", "Render", "register_method", "render_ilfr", "render_path"]

@@ -171,6 +171,27 @@ def sample_indirect(
     return IndirectSamples(**cat, rays=counts.copy(), escaped=escaped, primary_missed=missed)
 
 
+def sample_variance(samples: IndirectSamples, k: int = 12) -> np.ndarray:
+    """s_k^2 [M, 3], an estimate of Var[psi_k] for the variance split (method.md, section 3).
+
+    psi_k is random through its sub-path (given h_k) and through where h_k
+    lands. The first part is the two-sub-path estimate ``psi_var``; the second
+    is the spread of psi over the k nearest cached samples (the values psi
+    takes at nearby landing points). Measured on the Cornell box (32 seeds),
+    the sum predicts the empirical pixel variance within 3x on ~85 % of
+    pixels; the sub-path part alone underestimates it ~5x.
+    """
+    from scipy.spatial import cKDTree
+
+    if samples.psi_var is None:
+        raise ValueError("pass 1 ran without psi_variance=True: no per-sample variance to build on")
+    M = samples.num_samples
+    if M < 2:
+        return samples.psi_var.copy()
+    _, nb = cKDTree(samples.centre).query(samples.centre, k=min(k, M))
+    return samples.psi_var + np.var(samples.psi[nb], axis=1, ddof=1)
+
+
 # --------------------------------------------------------------------------- disks
 @dataclass
 class Disks:
@@ -247,8 +268,14 @@ def reconstruct(
     disks for escaped rays, so without this test open scenes would be biased
     upward. A ray the disks do not support is left out of N_s; a pixel with
     no supported ray falls back to its own pass-1 estimate.
+
+    Each chunk's matrices are reduced at once to the per-pixel terms for
+    ``psi`` (default: the samples' own) and, given ``psi_var`` (s_k^2), to
+    V_p and C_p; the matrices themselves are kept only with
+    ``keep_matrices``, since at N = 512 they hold ~10^3 entries per pixel.
     """
     t0 = time.perf_counter()
+    psi = disks.samples.psi if psi is None else psi
     cam = scene.camera
     P = cam.num_pixels
     key = rng.stream_key(seed, tag)
@@ -336,18 +363,16 @@ def recursive_filter(
     o = torch.from_numpy(s.centre)[src] + scene.epsilon * nrm
     d = cosine_hemisphere(rng.uniform(key, gid, 0, 2), nrm)
     q = query_disks(disks.bvh, o.numpy(), d.numpy(), scene.epsilon)
-    rows = torch.from_numpy(np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr)))
-    W = torch.sparse_coo_tensor(torch.stack([rows, torch.from_numpy(q.disk_idx)]), torch.from_numpy(q.weight),
-                                size=(len(gid), M)).coalesce().to_sparse_csr()
-    sup = torch.from_numpy(q.supported.reshape(M, gather_rays)).to(torch.float64)
-    n_sup = sup.sum(1, keepdim=True)
-    psi = torch.from_numpy(s.psi)
+    rows = np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr))
+    sup = q.supported.reshape(M, gather_rays)
+    n_sup = sup.sum(1)[:, None]
+    psi = s.psi.copy()
     for _ in range(passes):
-        lt = (W @ psi).reshape(M, gather_rays, 3)  # unsupported rays have empty rows: L~ = 0
-        mean = (lt * sup[:, :, None]).sum(1) / n_sup.clamp_min(1)
-        new = torch.from_numpy(s.psi_direct) + torch.from_numpy(s.rho_h) * mean
-        psi = torch.where(n_sup > 0, new, psi)
-    return psi.numpy()
+        contrib = q.weight[:, None] * psi[q.disk_idx]  # L~_g = sum_k u_{g,k} psi_k; unsupported rows are empty
+        lt = np.stack([np.bincount(rows, contrib[:, c], minlength=len(gid)) for c in range(3)], 1)
+        mean = (lt.reshape(M, gather_rays, 3) * sup[:, :, None]).sum(1) / np.maximum(n_sup, 1)
+        psi = np.where(n_sup > 0, s.psi_direct + s.rho_h * mean, psi)  # Jacobi: all from the old psi
+    return psi
 
 
 # --------------------------------------------------------------------------- the method
@@ -370,7 +395,8 @@ def render_ilfr(
 
     Layers: image, direct, indirect, heuristic (H_p), support (N_s / N), and
     with ``variance_maps`` also V, C (the terms of eq. 3, divided by N_s^2)
-    and predicted_variance = (V + C) / N_s^2.
+    and predicted_variance = (V + C) / N_s^2, with s_k^2 from
+    :func:`sample_variance`.
     """
     tracer = tracer or Tracer(scene)
     cam = scene.camera
@@ -387,7 +413,8 @@ def render_ilfr(
         disks = Disks.build(samples, scene.epsilon, r_max=r_max_factor * median_r)
     t2 = time.perf_counter()
     psi = recursive_filter(scene, tracer, disks, seed, gather_rays, recursive_passes) if recursive_passes else samples.psi
-    rec = reconstruct(scene, tracer, disks, n, seed, psi=psi, psi_var=samples.psi_var, progress=progress)
+    s2 = sample_variance(samples) if variance_maps else None
+    rec = reconstruct(scene, tracer, disks, n, seed, psi=psi, psi_var=s2, progress=progress)
     t3 = time.perf_counter()
     shape = (cam.height, cam.width, 3)
     as_image = lambda a, s=shape: torch.from_numpy(np.ascontiguousarray(a)).reshape(s)  # noqa: E731

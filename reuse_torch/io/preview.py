@@ -98,17 +98,24 @@ def write_false_color_png(
     return vmax
 
 
+#: layers holding statistics rather than radiance: previewed in false colour
+FALSE_COLOR_LAYERS = ("variance", "V", "C", "predicted_variance", "heuristic", "support", "allocation", "score")
+
+
 def save_image(
     path_without_suffix: str | os.PathLike,
     layers: Mapping[str, ArrayLike],
     metadata: Mapping[str, Any] | None = None,
     exposure: float = 0.0,
     half: bool = False,
+    false_color: tuple[str, ...] = FALSE_COLOR_LAYERS,
 ) -> list[Path]:
     """Write ``<p>.exr`` (all layers + metadata, :func:`write_exr`) and a PNG per layer.
 
     The main layer (``""``/``"rgb"``, else the first layer) goes to ``<p>.png``, every
-    other layer to ``<p>.<layer>.png``; [H, W] layers use :func:`write_false_color_png`.
+    other layer to ``<p>.<layer>.png``; [H, W] layers, and RGB layers named in
+    ``false_color`` (variances, not radiance: their channel mean), use
+    :func:`write_false_color_png`.
     The suffix is appended (not substituted), so ``p = "out/cbox_1.5"`` is fine.
     The EXR is written first, so NaN/Inf pixels raise before any file is created.
     Returns the written paths, EXR first.
@@ -120,8 +127,8 @@ def save_image(
     for name in names:
         png = Path(base + ".png" if name == main else f"{base}.{name}.png")
         img = _f64(layers[name])
-        if img.ndim == 3 and img.shape[2] == 1:
-            img = img[..., 0]
+        if img.ndim == 3 and (img.shape[2] == 1 or name in false_color):
+            img = img.mean(axis=2)
         if img.ndim == 2:
             write_false_color_png(png, img)
         else:

@@ -934,7 +934,8 @@ def _trace_cornell_like(x, w):
     return t_best, normal
 
 
-def _cosine_dirs(normal, rng):
+def cosine_directions(normal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Cosine-weighted unit directions [R, 3] about unit normals [R, 3]."""
     u1, u2 = rng.random(len(normal)), rng.random(len(normal))
     r, phi = np.sqrt(u1), 2 * np.pi * u2
     local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], 1)
@@ -966,7 +967,7 @@ def cornell_like_samples(num_disks: int, seed: int = 0):
     """
     rng = np.random.default_rng(seed)
     o, n_o = cornell_like_points(num_disks, rng)
-    w = _cosine_dirs(n_o, rng)
+    w = cosine_directions(n_o, rng)
     t, n_h = _trace_cornell_like(o, w)
     return o + t[:, None] * w, n_h, o
 
@@ -985,7 +986,7 @@ def benchmark_query(num_disks: int = 65536, num_rays: int = 1 << 20, seed: int =
     t_build = time.perf_counter() - t0
     rng = np.random.default_rng(seed + 1)
     x, nx = cornell_like_points(num_rays, rng, eps)
-    w = _cosine_dirs(nx, rng)
+    w = cosine_directions(nx, rng)
     query_disks(bvh, x[:1024], w[:1024], eps)  # warm the numba cache
     t0 = time.perf_counter()
     res = query_disks(bvh, x, w, eps)

@@ -16,13 +16,17 @@ origin o_k) and radius R_k:
 Choices:
 
 * The crossing test of step 3 uses the radii of steps 1-2 (not the ones
-  being shrunk), so the result is a min over a fixed set of crossings:
-  independent of the segment order and of threads.
+  being shrunk), so the result is a min over a fixed set of crossings,
+  evidently independent of segment order and threads. (Shrinking in place,
+  as the reference does, reaches the same minimum: a crossing it skips
+  could not have lowered it.) |q - h_i| < R_i is evaluated as the pass-2
+  query does, f = |q - h_i| / R_i < 1, by the same BVH traversal.
 * Clamping before shrinking gives the same radii as clamping after (the min
   commutes); it only skips crossings that could not lower the result.
 * Radii are floored at eps after steps 2 and 3, so disks stay > 0 with
-  duplicate points, M = 1, or a segment passing through a centre. The floor
-  changes nothing else: all other radii are far larger than eps.
+  duplicate points, M = 1, or a segment passing through a centre; the floor
+  acts only on radii that would be below eps.
+* The KNN step is exact, not approximate (see `knn_radii`).
 """
 
 from __future__ import annotations
@@ -34,8 +38,10 @@ from reuse_torch.reuse.disk_query import _as_f64, build_disk_bvh, query_disks_se
 
 K_NEIGHBOURS = 12
 ANISOTROPY = 3.0
-#: rows of the KNN step handled at once (bounds the [rows, candidates, 3] temporaries)
-_KNN_CHUNK = 16384
+#: cap on rows x candidates handled at once (bounds the KNN temporaries)
+_KNN_ENTRIES = 1 << 19
+#: largest Euclidean candidate set before falling back to a per-sample ball query
+_KNN_MAX_CAND = 1024
 
 
 def _aniso_d2(h: np.ndarray, n: np.ndarray, rows: np.ndarray, cand: np.ndarray, a2m1: float):
@@ -55,14 +61,35 @@ def _kth(d2: np.ndarray, e2: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.n
     return d2[rows, order], e2[rows, order]
 
 
+def _knn_rows(tree, h, n, rows, k, n_cand, a2m1):
+    """R for samples rows [B] from their n_cand Euclidean nearest, and which rows that left unsure.
+
+    A row is sure when its k-th anisotropic distance D is below the Euclidean
+    distance of its farthest candidate: the metric is >= Euclidean, so no
+    non-candidate can come closer than D. Returns (R [B], D [B], unsure [B] bool).
+    """
+    r, d, unsure = np.empty(len(rows)), np.empty(len(rows)), np.zeros(len(rows), bool)
+    step = max(1, _KNN_ENTRIES // n_cand)  # bounds the [rows, n_cand] temporaries
+    for s in range(0, len(rows), step):
+        sub = rows[s : s + step]
+        e_dist, cand = tree.query(h[sub], k=n_cand, workers=-1)
+        e_dist, cand = e_dist.reshape(len(sub), n_cand), cand.reshape(len(sub), n_cand)
+        d2, e2 = _aniso_d2(h, n, sub, cand, a2m1)
+        d2k, e2k = _kth(d2, e2, cand, k)
+        r[s : s + step], d[s : s + step] = np.sqrt(e2k), np.sqrt(d2k)
+        if n_cand < len(h):
+            unsure[s : s + step] = ~(d[s : s + step] * (1.0 + 1e-9) < e_dist[:, -1])
+    return r, d, unsure
+
+
 def knn_radii(centres, normals, k: int = K_NEIGHBOURS, anisotropy: float = ANISOTROPY) -> np.ndarray:
     """Step 1: R [M], the Euclidean distance to the k-th anisotropic nearest neighbour.
 
-    centres, normals: [M, 3]. Exact: Euclidean candidates come from a
-    cKDTree; a sample whose k-th anisotropic distance D is not safely below
-    its farthest candidate's Euclidean distance is redone over the Euclidean
-    ball of radius D (the metric is >= Euclidean, so the ball holds every
-    point closer than D). M < k uses all M points.
+    centres, normals: [M, 3]. Exact: candidates are the Euclidean nearest
+    from a cKDTree, 3k + 4 of them, then 4x more for the rows left unsure
+    (`_knn_rows`), up to _KNN_MAX_CAND; a row still unsure is redone over the
+    Euclidean ball of radius D, which holds every point closer than D.
+    M < k uses all M points.
     """
     h = _as_f64(centres, "centres")
     n = _as_f64(normals, "normals")
@@ -72,23 +99,19 @@ def knn_radii(centres, normals, k: int = K_NEIGHBOURS, anisotropy: float = ANISO
     k = min(int(k), m)
     a2m1 = float(anisotropy) ** 2 - 1.0
     tree = cKDTree(h)
-    n_cand = min(m, 3 * k + 4)
     out = np.empty(m)
-    for s in range(0, m, _KNN_CHUNK):
-        rows = np.arange(s, min(m, s + _KNN_CHUNK))
-        e_dist, cand = tree.query(h[rows], k=n_cand)
-        e_dist, cand = e_dist.reshape(len(rows), n_cand), cand.reshape(len(rows), n_cand)
-        d2, e2 = _aniso_d2(h, n, rows, cand, a2m1)
-        d2k, e2k = _kth(d2, e2, cand, k)
-        out[rows] = np.sqrt(e2k)
-        if n_cand == m:
-            continue  # every point is a candidate: exact already
-        radius = np.sqrt(d2k) * (1.0 + 1e-9) + 1e-300
-        for i in np.flatnonzero(~(radius < e_dist[:, -1])):
-            row = rows[i : i + 1]
-            ball = np.asarray(tree.query_ball_point(h[row[0]], radius[i]), np.int64)[None, :]
-            bd2, be2 = _aniso_d2(h, n, row, ball, a2m1)
-            out[row] = np.sqrt(_kth(bd2, be2, ball, k)[1])
+    rows, n_cand = np.arange(m), min(m, 3 * k + 4)
+    while len(rows):
+        r, d, unsure = _knn_rows(tree, h, n, rows, k, n_cand, a2m1)
+        out[rows] = r
+        if n_cand * 4 > _KNN_MAX_CAND:
+            break
+        rows, n_cand = rows[unsure], min(m, 4 * n_cand)
+    for i in np.flatnonzero(unsure):  # rare: only rows still unsure after _KNN_MAX_CAND candidates
+        row = rows[i : i + 1]
+        ball = np.asarray(tree.query_ball_point(h[row[0]], d[i] * (1.0 + 1e-9) + 1e-300), np.int64)[None, :]
+        bd2, be2 = _aniso_d2(h, n, row, ball, a2m1)
+        out[row] = np.sqrt(_kth(bd2, be2, ball, k)[1])
     return out
 
 

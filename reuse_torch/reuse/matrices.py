@@ -20,6 +20,7 @@ the paper; A and B are kept per RGB channel so V_p and C_p are exact per channel
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numba
@@ -68,10 +69,12 @@ class ReuseMatrices:
         e = self.entries()
         crow = np.zeros(self.num_pixels + 1, np.int64)
         np.cumsum(self.length, out=crow[1:])
-        return torch.sparse_csr_tensor(
-            torch.from_numpy(crow), torch.from_numpy(self.col[e]), torch.from_numpy(np.ascontiguousarray(values[e])),
-            size=(self.num_pixels, self.num_samples), dtype=torch.float64,
-        )
+        with warnings.catch_warnings():  # torch's "sparse CSR is beta" notice, once per call site
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.sparse_csr_tensor(
+                torch.from_numpy(crow), torch.from_numpy(self.col[e]), torch.from_numpy(np.ascontiguousarray(values[e])),
+                size=(self.num_pixels, self.num_samples), dtype=torch.float64, check_invariants=False,
+            )
 
     def pixel_terms(self, psi: np.ndarray, s2: np.ndarray | None = None) -> "PixelTerms":
         """Everything per pixel in one pass over the entries (:func:`_row_terms`)."""

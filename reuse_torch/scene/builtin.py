@@ -55,7 +55,7 @@ def cornell_box(width: int = 256, height: int = 256) -> Scene:
         (walls["left"], Material("green", GREEN)),
         (box((185.5 * s, 82.5 * s, 169.0 * s), (165 * s, 165 * s, 167 * s), rot_y_deg=-17.0), Material("short_block", WHITE)),
         (box((368.5 * s, 165.0 * s, 351.25 * s), (165 * s, 330 * s, 167 * s), rot_y_deg=17.0), Material("tall_block", WHITE)),
-        (ceiling_light(278.0 * s, 279.5 * s, 130.0 * s, 105.0 * s, 548.3 * s), Material("light", (0.78, 0.78, 0.78), LIGHT)),
+        (ceiling_light(278.0 * s, 279.5 * s, 130.0 * s, 105.0 * s, 548.3 * s), Material("light", (0.0, 0.0, 0.0), LIGHT)),
     ]
     cam = Camera((278.0 * s, 273.0 * s, -800.0 * s), (278.0 * s, 273.0 * s, 0.0), (0.0, 1.0, 0.0), 39.3, width, height)
     return Scene.from_meshes("cornell_box", meshes, cam)
@@ -175,7 +175,7 @@ def boxes_room(width: int = 256, height: int = 256) -> Scene:
         (_soup(lay["columns"]), Material("columns", (0.7, 0.7, 0.7))),
         (
             np.concatenate([ceiling_light(cx, cz, sx, sz, hi[1] - 0.005) for cx, cz, sx, sz in lay["lights"]]),
-            Material("light", (0.78, 0.78, 0.78), LIGHT),
+            Material("light", (0.0, 0.0, 0.0), LIGHT),
         ),
     ]
     cam = Camera((2.5, 1.9, 0.3), (2.5, 0.9, 6.0), (0.0, 1.0, 0.0), 65.0, width, height)
@@ -235,7 +235,7 @@ def staircase(width: int = 256, height: int = 256) -> Scene:
         (_soup(lay["boxes"]), Material("boxes", (0.7, 0.5, 0.3))),
         (
             np.concatenate([ceiling_light(cx, cz, sx, sz, hi[1] - 0.005) for cx, cz, sx, sz in lay["lights"]]),
-            Material("light", (0.78, 0.78, 0.78), LIGHT),
+            Material("light", (0.0, 0.0, 0.0), LIGHT),
         ),
     ]
     cam = Camera((0.9, 1.7, 0.5), (3.1, 1.3, 5.2), (0.0, 1.0, 0.0), 58.0, width, height)

@@ -1,0 +1,190 @@
+"""ILFR: reuse matrices against the paper's sums, the variance split, convergence, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from reuse_torch.integrators.ilfr import render_ilfr
+from reuse_torch.integrators.path import render_path
+from reuse_torch.reuse.matrices import LUMA, aggregate_pixels, heuristic_bruteforce
+from reuse_torch.scene import builtin_scene
+from reuse_torch.tracer import Tracer
+
+from .conftest import furnace_scene
+
+# ----------------------------------------------------------------------------- matrices
+def random_rays(rs, P: int, N: int, M: int, p_unsupported: float = 0.2):
+    """Random per-ray reconstruction weights: CSR over P*N rays, each using a few of M disks."""
+    R = P * N
+    rows = []
+    supported = rs.uniform(size=R) > p_unsupported
+    for r in range(R):
+        if not supported[r]:
+            rows.append((np.zeros(0, np.int64), np.zeros(0)))
+            continue
+        k = rs.integers(1, 5)
+        idx = rs.choice(M, size=k, replace=False)
+        u = rs.uniform(0.1, 1.0, size=k)
+        rows.append((idx, u / u.sum()))
+    ptr = np.zeros(R + 1, np.int64)
+    np.cumsum([len(r[0]) for r in rows], out=ptr[1:])
+    idx = np.concatenate([r[0] for r in rows]).astype(np.int64)
+    w = np.concatenate([r[1] for r in rows])
+    rho = rs.uniform(0.2, 0.9, size=(R, 3))
+    return ptr, idx, w, rho, supported
+
+
+def dense_weights(ptr, idx, w, rho, r0, r1, M) -> np.ndarray:
+    """w_{i,k,c} = rho_{i,c} u_{i,k} as a dense [rays, M, 3] array."""
+    out = np.zeros((r1 - r0, M, 3))
+    for r in range(r0, r1):
+        for e in range(ptr[r], ptr[r + 1]):
+            out[r - r0, idx[e]] += rho[r] * w[e]
+    return out
+
+
+def no_fallback(P: int):
+    return np.zeros(P + 1, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(P, np.int64)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_heuristic_and_variance_terms_equal_the_paper_sums(seed):
+    rs = np.random.default_rng(seed)
+    P, N, M = 6, 7, 9
+    ptr, idx, w, rho, sup = random_rays(rs, P, N, M)
+    mats = aggregate_pixels(ptr, idx, w, rho, sup, N, M, no_fallback(P))
+    psi = rs.uniform(0, 2, size=(M, 3))
+    s2 = rs.uniform(0, 1, size=(M, 3))
+    terms = mats.pixel_terms(psi, s2)
+    for p in range(P):
+        W = dense_weights(ptr, idx, w, rho, p * N, (p + 1) * N, M)  # [N, M, 3]
+        ns = sup[p * N : (p + 1) * N].sum()
+        # eq. (8): O(N^2 M) double sum on luminance weights
+        assert terms.heuristic[p] == pytest.approx(heuristic_bruteforce(W @ LUMA), rel=1e-12, abs=1e-12)
+        # eq. (2): I = (1/N_s) sum_i l_i, l_i = sum_k w psi
+        assert np.allclose(terms.indirect[p], (W * psi).sum((0, 1)) / ns, rtol=1e-12)
+        # eqs. (4), (7): V = sum_i sum_k w^2 s^2, C = sum_{i != j} sum_k w_i w_j s^2
+        V = (W**2 * s2).sum((0, 1))
+        C = sum((W[i] * W[j] * s2).sum(0) for i in range(N) for j in range(N) if i != j)
+        assert np.allclose(terms.V[p], V, rtol=1e-12) and np.allclose(terms.C[p], C, rtol=1e-12, atol=1e-15)
+        assert mats.n_support[p] == ns
+
+
+def test_fallback_row_and_torch_csr():
+    rs = np.random.default_rng(5)
+    P, N, M = 3, 4, 5
+    ptr, idx, w, rho, sup = random_rays(rs, P, N, M, p_unsupported=0.0)
+    sup[N : 2 * N] = False  # pixel 1: no supported ray
+    ptr = ptr.copy()
+    # pixel 1's rays keep no entries
+    lens = np.diff(ptr)
+    keep = np.repeat(~np.isin(np.arange(P * N), np.arange(N, 2 * N)), lens)
+    lens[N : 2 * N] = 0
+    ptr = np.concatenate([[0], np.cumsum(lens)])
+    idx, w = idx[keep], w[keep]
+    fb = (np.array([0, 0, 3, 3]), np.array([0, 2, 4]), np.full((3, 3), 0.5), np.array([0, 6, 0]))
+    mats = aggregate_pixels(ptr, idx, w, rho, sup, N, M, fb)
+    psi = rs.uniform(size=(M, 3))
+    out = mats.apply(psi)
+    assert np.allclose(out[1], 0.5 * psi[[0, 2, 4]].sum(0) / 6)  # own pass-1 estimate over its 6 pass-1 rays
+    dense = mats.csr(mats.A[:, 0]).to_dense().numpy()
+    assert np.allclose(dense @ psi[:, 0] / np.maximum(mats.n_support, 1), out[:, 0])
+
+
+# ----------------------------------------------------------------------------- the method
+@pytest.fixture(scope="module")
+def cornell16():
+    scene = builtin_scene("cornell_box", 16, 16)
+    return scene, Tracer(scene)
+
+
+def test_covariance_term_vanishes_without_reuse(cornell16):
+    """N = 1: no cached sample can be reused twice within a pixel, so C_p = 0 exactly."""
+    scene, tracer = cornell16
+    r = render_ilfr(scene, mp=2, n=1, seed=3, tracer=tracer, variance_maps=True)
+    assert torch.all(r.layers["C"] == 0)
+    assert r.layers["V"].sum() > 0
+    r = render_ilfr(scene, mp=2, n=16, seed=3, tracer=tracer, variance_maps=True)
+    assert r.layers["C"].sum() > 0
+
+
+def test_covariance_term_dominates_at_high_reconstruction_rates(cornell16):
+    """The paper's central claim: V/N^2 falls like 1/N, C/N^2 stays roughly constant."""
+    scene, tracer = cornell16
+    def terms(n):
+        rs = [render_ilfr(scene, mp=1, n=n, seed=s, tracer=tracer, variance_maps=True) for s in range(3)]
+        return np.mean([r.layers["V"].mean().item() for r in rs]), np.mean([r.layers["C"].mean().item() for r in rs])
+    v16, c16 = terms(16)
+    v128, c128 = terms(128)
+    assert 5.0 < v16 / v128 < 12.0  # 1/N: 8x
+    assert 0.75 < c16 / c128 < 1.33
+    assert c128 > 3 * v128
+
+
+def test_predicted_variance_matches_empirical_variance(cornell16):
+    scene, tracer = cornell16
+    runs = [render_ilfr(scene, mp=1, n=32, seed=100 + s, tracer=tracer, variance_maps=True) for s in range(24)]
+    emp = np.var(np.stack([r.layers["indirect"].numpy() for r in runs]), axis=0, ddof=1).mean(-1)
+    pred = np.mean([r.layers["predicted_variance"].numpy() for r in runs], axis=0).mean(-1)
+    m = emp > 0
+    ratio = pred[m] / emp[m]
+    assert np.mean((ratio > 1 / 3) & (ratio < 3)) > 0.7, np.percentile(ratio, [10, 50, 90])
+    assert np.corrcoef(pred[m], emp[m])[0, 1] > 0.5
+    # and the heuristic map of one cheap render (M = 1, N = 16) ranks the measured variance (the paper's Fig. 3)
+    from scipy.stats import spearmanr
+
+    h = render_ilfr(scene, mp=1, n=16, seed=1, tracer=tracer).layers["heuristic"].numpy()
+    assert spearmanr(h[m], emp[m])[0] > 0.3
+
+
+def block_means(img: np.ndarray, k: int) -> np.ndarray:
+    h, w, c = img.shape
+    return img.reshape(h // k, k, w // k, k, c).mean((1, 3))
+
+
+def test_converges_to_the_path_traced_reference(cornell16):
+    scene, tracer = cornell16
+    ref = render_path(scene, 2048, seed=7, tracer=tracer)
+    ref_ind = ref.layers["indirect"].numpy()
+    errs = {}
+    for mp in (1, 8, 64):
+        r = render_ilfr(scene, mp=mp, n=64, seed=1, tracer=tracer)
+        ind = r.layers["indirect"].numpy()
+        errs[mp] = np.sqrt(np.mean((block_means(ind, 4) - block_means(ref_ind, 4)) ** 2))
+        bias = ind.mean() / ref_ind.mean() - 1
+    assert errs[64] < errs[1], errs
+    assert errs[64] < 0.05 * ref_ind.mean() * 3, errs  # 4x4 block means within ~15 % of the mean level
+    assert abs(bias) < 0.03, bias
+
+
+@pytest.mark.parametrize("passes", [0, 1])
+def test_white_furnace(passes):
+    """Closed box of albedo a, emission Le: ILFR reconstructs the constant psi exactly, so I = Le / (1 - a)."""
+    a, le = 0.5, np.array([1.0, 0.5, 0.25])
+    scene = furnace_scene(a, tuple(le))
+    r = render_ilfr(scene, mp=4, n=32, seed=2, recursive_passes=passes)
+    mean = r.image.reshape(-1, 3).mean(0).numpy()
+    assert np.allclose(mean, le / (1 - a), rtol=0.03), mean
+    assert r.metadata["unsupported_rays"] < 0.01 * r.metadata["reconstruction_rays"]
+
+
+def test_deterministic_by_seed_however_chunked(cornell16):
+    import reuse_torch.integrators.ilfr as ilfr
+
+    scene, tracer = cornell16
+    a = render_ilfr(scene, mp=2, n=16, seed=9, tracer=tracer)
+    b = render_ilfr(scene, mp=2, n=16, seed=9, tracer=Tracer(scene, threads=1))
+    c = render_ilfr(scene, mp=2, n=16, seed=10, tracer=tracer)
+    for k in a.layers:
+        assert torch.equal(a.layers[k], b.layers[k]), k
+    assert not torch.equal(a.image, c.image)
+    # chunking of both passes changes nothing
+    samples = ilfr.sample_indirect(scene, tracer, np.full(256, 2), 9, samples_per_chunk=97)
+    samples_ref = ilfr.sample_indirect(scene, tracer, np.full(256, 2), 9)
+    assert np.array_equal(samples.psi, samples_ref.psi)
+    disks = ilfr.Disks.build(samples, scene.epsilon)
+    r1 = ilfr.reconstruct(scene, tracer, disks, 16, 9, rays_per_chunk=16 * 7)
+    r2 = ilfr.reconstruct(scene, tracer, disks, 16, 9)
+    assert np.array_equal(r1.terms.indirect, r2.terms.indirect) and np.array_equal(r1.direct, r2.direct)
