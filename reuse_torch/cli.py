@@ -55,6 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--recursive-passes", type=int, default=0, help="recursive filtering passes, 0 = off (ilfr)")
     g.add_argument("--gather-rays", type=_positive_int, default=16, help="gather rays per disk for recursive filtering")
     g.add_argument("--variance-maps", action="store_true", help="also write V_p, C_p and the predicted variance (ilfr)")
+    a = r.add_argument_group("adaptive (two-stage ILFR)")
+    a.add_argument("--sampler", default="covariance", help="sampler name (adaptive)")
+    a.add_argument("--m1", type=_positive_int, default=1, help="stage-1 samples per pixel, M_1")
+    a.add_argument("--n1", type=_positive_int, default=16, help="stage-1 reconstruction rays, N_1")
+    a.add_argument("--mbar2", type=float, default=7.0, help="mean stage-2 samples per pixel, Mbar_2")
+    a.add_argument("--no-pool", action="store_true", help="discard the stage-1 samples in the final reconstruction")
+    a.add_argument("--rounds", type=_positive_int, default=1, help="stage-2 rounds, rescoring between them")
     r.add_argument("--out", default="results/render", help="output directory")
     r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<spp>spp_s<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -85,7 +92,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         print(f"{scene.name}: {args.method} {scene.camera.width}x{scene.camera.height} ({rates}) in "
               f"{render.metadata['time_s']:.2f} s; mean radiance {render.image.mean().item():.5f}; "
               f"non-finite samples zeroed: {render.metadata['nonfinite_samples']}")
-        if args.method == "ilfr":
+        if args.method in ("ilfr", "adaptive"):
             m = render.metadata
             print(f"  indirect samples {m['indirect_samples']}, unsupported rays {m['unsupported_rays']} of "
                   f"{m['reconstruction_rays']}, fallback pixels {m['fallback_pixels']}, "
@@ -107,7 +114,15 @@ def _ilfr_options(args) -> tuple[dict, str]:
     return opts, f"mp{args.mp}_n{args.n}{rf}"
 
 
-METHOD_OPTIONS = {"path": _path_options, "ilfr": _ilfr_options}
+def _adaptive_options(args) -> tuple[dict, str]:
+    if not args.mbar2 >= 0:
+        raise InputError("--mbar2", None, f"must be >= 0, got {args.mbar2}")
+    opts = dict(sampler=args.sampler, m1=args.m1, n1=args.n1, mbar2=args.mbar2, n2=args.n, pool=not args.no_pool,
+                rounds=args.rounds, recursive_passes=args.recursive_passes)
+    return opts, f"{args.sampler}_m{args.m1}n{args.n1}_mbar{args.mbar2:g}_n{args.n}"
+
+
+METHOD_OPTIONS = {"path": _path_options, "ilfr": _ilfr_options, "adaptive": _adaptive_options}
 COMMANDS = {"render": cmd_render}
 
 

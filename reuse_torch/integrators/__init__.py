@@ -20,4 +20,12 @@ def register_method(name: str):
     return deco
 
 
+def _render_adaptive(*args, **kwargs) -> Render:
+    from ..adaptive import render_adaptive  # the samplers import the integrators: resolve late
+
+    return render_adaptive(*args, **kwargs)
+
+
+METHODS["adaptive"] = _render_adaptive
+
 __all__ = ["METHODS", "Render", "register_method", "render_ilfr", "render_path"]

@@ -51,7 +51,8 @@ class IndirectSamples:
     centre [M, 3] (h), normal [M, 3] (n_h, facing the origin), origin [M, 3]
     (o), psi [M, 3] (radiance leaving h toward o, emission excluded),
     psi_direct [M, 3] (its once-scattered part), rho_h [M, 3] (albedo at h),
-    rho_o [M, 3] (albedo at o), pixel [M] int64 (source pixel), psi_var
+    rho_o [M, 3] (albedo at o), normal_o [M, 3] (normal at o, facing the
+    camera), cam_dist [M] (|o - camera|), pixel [M] int64 (source pixel), psi_var
     [M, 3] or None (Var[psi_k] estimated from two independent sub-paths).
     ``rays`` [P] int64 counts the pass-1 camera rays spawned per pixel (M_p,
     escaped ones included); ``escaped`` the secondary rays that hit nothing.
@@ -64,6 +65,8 @@ class IndirectSamples:
     psi_direct: np.ndarray
     rho_h: np.ndarray
     rho_o: np.ndarray
+    normal_o: np.ndarray
+    cam_dist: np.ndarray
     pixel: np.ndarray
     psi_var: np.ndarray | None
     rays: np.ndarray
@@ -78,10 +81,12 @@ class IndirectSamples:
         """Both sample sets as one (stage-1 and stage-2 samples pooled)."""
         def cat(a, b):
             return None if a is None or b is None else np.concatenate([a, b])
-        names = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "pixel", "psi_var")
-        return IndirectSamples(**{k: cat(getattr(self, k), getattr(other, k)) for k in names},
+        return IndirectSamples(**{k: cat(getattr(self, k), getattr(other, k)) for k in SAMPLE_FIELDS},
                                rays=self.rays + other.rays, escaped=self.escaped + other.escaped,
                                primary_missed=self.primary_missed + other.primary_missed)
+
+
+SAMPLE_FIELDS = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "normal_o", "cam_dist", "pixel", "psi_var")
 
 
 def indirect_mask(scene: Scene, tracer: Tracer, rays_per_axis: int = 2) -> np.ndarray:
@@ -144,13 +149,14 @@ def sample_indirect(
         ok = prim.mask & (rho_o.amax(1) > 0)
         missed += int((~prim.mask).sum())
         idx = torch.nonzero(ok).flatten()
-        x, n, rho_o, pix, sid = x[idx], n[idx], rho_o[idx], pix[idx], sid[idx]
+        x, n, rho_o, pix, sid, t_cam = x[idx], n[idx], rho_o[idx], pix[idx], sid[idx], prim.t[idx]
         d2 = cosine_hemisphere(rng.uniform(key, sid, 2, 2), n)
         o2 = tracer.offset_origin(x, n)
         sec = tracer.intersect(o2, d2)
         escaped += int((~sec.mask).sum())
         keep = torch.nonzero(sec.mask).flatten()
-        sec, o2, d2, x, rho_o, pix, sid = sec.select(keep), o2[keep], d2[keep], x[keep], rho_o[keep], pix[keep], sid[keep]
+        sec, o2, d2, x, n, rho_o, pix, sid, t_cam = (sec.select(keep), o2[keep], d2[keep], x[keep], n[keep],
+                                                      rho_o[keep], pix[keep], sid[keep], t_cam[keep])
         h, n_h, rho_h = _surface_frame(scene, sec, d2)
         L = path_radiance(scene, tracer, o2, d2, key, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
         psi, psi_d, var = L.direct + L.indirect, L.direct, None
@@ -160,14 +166,12 @@ def sample_indirect(
             var = ((psi - b) ** 2 / 4).numpy()
             psi, psi_d = (psi + b) / 2, (L.direct + L2.direct) / 2
         parts.append(dict(centre=h.numpy(), normal=n_h.numpy(), origin=x.numpy(), psi=psi.numpy(),
-                          psi_direct=psi_d.numpy(), rho_h=rho_h.numpy(), rho_o=rho_o.numpy(),
-                          pixel=pix.numpy(), psi_var=var))
-    names = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "pixel", "psi_var")
-    empty = dict(centre=np.zeros((0, 3)), normal=np.zeros((0, 3)), origin=np.zeros((0, 3)), psi=np.zeros((0, 3)),
-                 psi_direct=np.zeros((0, 3)), rho_h=np.zeros((0, 3)), rho_o=np.zeros((0, 3)),
-                 pixel=np.zeros(0, np.int64), psi_var=np.zeros((0, 3)) if psi_variance else None)
+                          psi_direct=psi_d.numpy(), rho_h=rho_h.numpy(), rho_o=rho_o.numpy(), normal_o=n.numpy(),
+                          cam_dist=t_cam.numpy(), pixel=pix.numpy(), psi_var=var))
+    empty = {k: np.zeros((0, 3)) for k in SAMPLE_FIELDS}
+    empty.update(cam_dist=np.zeros(0), pixel=np.zeros(0, np.int64), psi_var=np.zeros((0, 3)) if psi_variance else None)
     parts = parts or [empty]
-    cat = {k: (None if parts[0][k] is None else np.concatenate([p[k] for p in parts])) for k in names}
+    cat = {k: (None if parts[0][k] is None else np.concatenate([p[k] for p in parts])) for k in SAMPLE_FIELDS}
     return IndirectSamples(**cat, rays=counts.copy(), escaped=escaped, primary_missed=missed)
 
 

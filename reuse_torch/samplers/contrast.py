@@ -1,0 +1,66 @@
+"""``contrast``: Mitchell's contrast refinement test (samplers.md).
+
+Mitchell, "Generating antialiased images at low sampling densities",
+SIGGRAPH 1987. Per channel c, over the stage-1 sample values of pixel p and
+its 3x3 neighbours N(p) (in-image pixels only; pixels with no sample add nothing),
+
+    I_max,c = max_{q in N(p), i in q} x_{i,c}     I_min,c = min_{q in N(p), i in q} x_{i,c}
+    C_c = (I_max,c - I_min,c) / (I_max,c + I_min,c)   (0 when I_max,c + I_min,c <= 1e-12)
+    s_p = max_c C_c / T_c,   T = (0.4, 0.3, 0.6)   (R, G, B)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Sampler, Stage1, register_sampler
+
+
+def pixel_extrema(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixels: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel (max [P, 3], min [P, 3]) of the samples; -inf / +inf where a pixel has none."""
+    hi = np.full((num_pixels, 3), -np.inf)
+    lo = np.full((num_pixels, 3), np.inf)
+    np.maximum.at(hi, sample_pixel, sample_value)
+    np.minimum.at(lo, sample_pixel, sample_value)
+    return hi, lo
+
+
+def neighbourhood_max(img: np.ndarray, radius: int = 1) -> np.ndarray:
+    """Max over the (2r+1)^2 window of [H, W, ...]; out-of-image taps are ignored (padded with -inf)."""
+    H, W = img.shape[:2]
+    pad = np.pad(img, [(radius, radius), (radius, radius)] + [(0, 0)] * (img.ndim - 2), constant_values=-np.inf)
+    out = np.full_like(img, -np.inf)
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            np.maximum(out, pad[dy:dy + H, dx:dx + W], out=out)
+    return out
+
+
+def michelson_contrast(hi: np.ndarray, lo: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    """(hi - lo) / (hi + lo), 0 where hi + lo <= eps or either is infinite (no sample)."""
+    with np.errstate(invalid="ignore"):  # -inf + inf where a neighbourhood has no sample
+        den = hi + lo
+    ok = np.isfinite(hi) & np.isfinite(lo) & (den > eps)
+    return np.divide(hi - lo, den, out=np.zeros_like(den), where=ok)
+
+
+@register_sampler
+class ContrastSampler(Sampler):
+    """s_p = max_c C_c / T_c, Michelson contrast over the 3x3 neighbourhood's stage-1 samples."""
+
+    name = "contrast"
+    needs = frozenset({"sample_pixel", "sample_value"})
+    defaults = {"thresholds": (0.4, 0.3, 0.6)}
+
+    def validate_param(self, key, value):
+        t = np.asarray(value, np.float64) if np.ndim(value) == 1 else None
+        if t is None or t.shape != (3,) or not np.all(t > 0):
+            raise self.param_error(key, f"'{key}' must be 3 positive numbers (R, G, B), got {value!r}")
+        return tuple(float(x) for x in t)
+
+    def score(self, stage1: Stage1) -> np.ndarray:
+        hi, lo = pixel_extrema(stage1.sample_pixel, stage1.sample_value, stage1.num_pixels)
+        hi = neighbourhood_max(stage1.as_image(hi)).reshape(-1, 3)
+        lo = -neighbourhood_max(stage1.as_image(-lo)).reshape(-1, 3)
+        return (michelson_contrast(hi, lo) / np.asarray(self.thresholds)).max(axis=1)

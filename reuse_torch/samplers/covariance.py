@@ -1,0 +1,39 @@
+"""``covariance``: the covariance heuristic of the seed paper (samplers.md; method.md, sections 4-5).
+
+"Variance analysis and adaptive sampling for indirect light path reuse"
+(JCST 2016), eqs. 8-9: with w_{p,i,k} the luminance weight of cached sample k
+in reconstruction ray i of pixel p,
+
+    s_p = H_p = sum_k (A_{p,k}^2 - B_{p,k}),   A = sum_i w,  B = sum_i w^2
+
+computed from the stage-1 reuse matrices (:meth:`ReuseMatrices.heuristic`,
+which clamps each term at 0) or taken from ``Stage1.heuristic`` if given
+(e.g. the AAF window heuristic H_Omega, method.md section 6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Sampler, Stage1, register_sampler
+
+
+@register_sampler
+class CovarianceSampler(Sampler):
+    """s_p = H_p; reads ``Stage1.heuristic`` if present, else ``Stage1.matrices.heuristic()``.
+
+    ``needs`` names ``matrices`` (what the pipeline computes); a Stage1 with
+    only ``heuristic`` passes :meth:`check_inputs` too.
+    """
+
+    name = "covariance"
+    needs = frozenset({"matrices"})
+
+    def check_inputs(self, stage1: Stage1) -> None:
+        if stage1.heuristic is None and stage1.matrices is None:
+            raise ValueError(f"sampler '{self.name}' needs Stage1 field 'matrices' (or 'heuristic'), both are None")
+
+    def score(self, stage1: Stage1) -> np.ndarray:
+        if stage1.heuristic is not None:
+            return stage1.heuristic
+        return stage1.matrices.heuristic()

@@ -1,0 +1,40 @@
+"""``geometric``: the AAF per-pixel sample count (samplers.md; aaf.md).
+
+Mehta, Wang, Ramamoorthi, Durand, "Axis-aligned filtering for interactive
+physically-based diffuse indirect lighting", ACM TOG 32(4), 2013:
+
+    s_p = n_p = c O^2 (1 + mu z_max / z_min)^2 (mu O d / z_min + 1)^2
+
+with z_min, z_max the stage-1 second-hit distances, d the pixel footprint
+2 t tan(fov_y / 2) / H and the constants c, mu, O from ``Stage1`` (aaf_c,
+aaf_mu, aaf_O). Unclamped (no [1, 100 mu] clamp, no rounding to squares).
+Pixels with z_min <= 0 or a non-finite input score 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Sampler, Stage1, register_sampler
+
+
+def aaf_sample_count(z_min: np.ndarray, z_max: np.ndarray, d: np.ndarray,
+                     c: float = 0.4, mu: float = 1.0, O: float = 2.8) -> np.ndarray:
+    """n_p [P] = c O^2 (1 + mu z_max/z_min)^2 (mu O d/z_min + 1)^2; 0 where z_min <= 0 or anything non-finite."""
+    ok = np.isfinite(z_min) & np.isfinite(z_max) & np.isfinite(d) & (z_min > 0)
+    zmin = np.where(ok, z_min, 1.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        n = c * O**2 * (1 + mu * z_max / zmin) ** 2 * (mu * O * d / zmin + 1) ** 2
+    return np.where(ok & np.isfinite(n), n, 0.0)
+
+
+@register_sampler
+class GeometricSampler(Sampler):
+    """s_p = n_p of aaf.md from ``z_min``, ``z_max``, ``footprint``."""
+
+    name = "geometric"
+    needs = frozenset({"z_min", "z_max", "footprint"})
+
+    def score(self, stage1: Stage1) -> np.ndarray:
+        return aaf_sample_count(stage1.z_min, stage1.z_max, stage1.footprint,
+                                stage1.aaf_c, stage1.aaf_mu, stage1.aaf_O)

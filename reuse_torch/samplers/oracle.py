@@ -1,0 +1,23 @@
+"""``oracle``: the measured variance of the final estimator (samplers.md, "beyond the paper").
+
+    s_p = Var_seeds[I_p]   (``Stage1.oracle_variance``, from a many-seed run)
+
+Not a practical sampler: an upper bound for what any heuristic can reach.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Sampler, Stage1, register_sampler
+
+
+@register_sampler
+class OracleSampler(Sampler):
+    """s_p = ``Stage1.oracle_variance`` [P]."""
+
+    name = "oracle"
+    needs = frozenset({"oracle_variance"})
+
+    def score(self, stage1: Stage1) -> np.ndarray:
+        return stage1.oracle_variance.copy()

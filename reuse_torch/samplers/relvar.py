@@ -1,0 +1,33 @@
+"""``relvar``: production-style relative-variance allocation (samplers.md, "beyond the paper").
+
+    std_p = sqrt(sum_c Y_c var_{p,c})          (luminance-weighted variance of the stage-1 pixel mean)
+    s_p   = std_p / sqrt(Y(m_p)^2 + eps),      eps = 1e-2, m_p = stage-1 pixel mean
+
+Y_c = (0.2126, 0.7152, 0.0722). Note sum_c Y_c var_c (the brief's choice) is
+not Var[Y(m)] = sum_c Y_c^2 var_c + covariances; it weights the channels by
+their luminance contribution and is a common proxy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import LUMA, Sampler, Stage1, register_sampler
+
+
+@register_sampler
+class RelVarSampler(Sampler):
+    """s_p = sqrt(Y(var_p)) / sqrt(Y(mean_p)^2 + eps)."""
+
+    name = "relvar"
+    needs = frozenset({"mean", "var"})
+    defaults = {"eps": 1e-2}
+
+    def validate_param(self, key, value):
+        if not isinstance(value, (int, float)) or not value > 0:
+            raise self.param_error(key, f"'{key}' must be a positive number, got {value!r}")
+        return float(value)
+
+    def score(self, stage1: Stage1) -> np.ndarray:
+        std = np.sqrt(np.maximum(stage1.var @ LUMA, 0.0))
+        return std / np.sqrt((stage1.mean @ LUMA) ** 2 + self.eps)

@@ -1,0 +1,134 @@
+"""The two-stage adaptive scheme: allocation follows H_p, budgets are exact, work is skipped when not needed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reuse_torch.adaptive import render_adaptive, run_stage1, run_stage2, second_hit_distances
+from reuse_torch.integrators.ilfr import render_ilfr
+from reuse_torch.samplers import Sampler, get_sampler, register_sampler, requirements
+from reuse_torch.scene import builtin_scene
+from reuse_torch.tracer import Tracer
+
+
+@pytest.fixture(scope="module")
+def cornell32():
+    scene = builtin_scene("cornell_box", 32, 32)
+    return scene, Tracer(scene)
+
+
+def proximity(scene, tracer, rays: int = 64, radius: float = 0.1) -> np.ndarray:
+    """[P] fraction of cosine rays from each pixel's centre hit that meet a surface within
+    ``radius`` x scene diagonal: near 0.5 in concave corners and contact regions, 0 on open walls."""
+    import torch
+
+    from reuse_torch.sampling import cosine_hemisphere
+
+    cam = scene.camera
+    pix = torch.arange(cam.num_pixels)
+    o, d = cam.generate_rays(pix, torch.full((cam.num_pixels, 2), 0.5, dtype=torch.float64))
+    h = tracer.intersect(o, d)
+    n = torch.where(((h.normal * d).sum(1) < 0)[:, None], h.normal, -h.normal)
+    rs = np.random.default_rng(0)
+    u = torch.from_numpy(rs.uniform(size=(cam.num_pixels * rays, 2)))
+    nn = n.repeat_interleave(rays, 0)
+    w = cosine_hemisphere(u, nn)
+    h2 = tracer.intersect(tracer.offset_origin(h.position.repeat_interleave(rays, 0), nn), w)
+    near = (h2.t < radius * scene.diagonal).reshape(-1, rays).to(torch.float64).mean(1)
+    return torch.where(h.mask, near, 0.0).numpy()
+
+
+def test_covariance_sampler_puts_samples_in_corners_and_contacts(cornell32):
+    scene, tracer = cornell32
+    st1 = run_stage1(scene, tracer, requirements([get_sampler("covariance")]), seed=4, m1=1, n1=16)
+    r = run_stage2(scene, tracer, st1, "covariance", seed=4, mbar2=3, n2=16)
+    alloc = r.layers["allocation"].numpy().ravel() - st1.counts  # the stage-2 samples
+    prox = proximity(scene, tracer)
+    m = st1.mask
+    corners, open_walls = m & (prox > 0.15), m & (prox < 0.02)
+    assert corners.sum() > 20 and open_walls.sum() > 20
+    assert alloc[corners].mean() > 2 * alloc[open_walls].mean()
+    # and it follows the heuristic it was given
+    h = st1.stage1.heuristic
+    assert np.corrcoef(h[m], alloc[m])[0, 1] > 0.8
+
+
+@pytest.mark.parametrize("pool", [True, False])
+def test_budget_is_exact_and_samples_are_counted(cornell32, pool):
+    scene, tracer = cornell32
+    st1 = run_stage1(scene, tracer, set(), seed=1, m1=2)
+    r = run_stage2(scene, tracer, st1, "uniform", seed=1, mbar2=2.5, n2=8, pool=pool, rounds=2)
+    P_mask = int(st1.mask.sum())
+    budget = int(round(2.5 * P_mask))
+    assert r.metadata["samples_spent"] == 2 * P_mask + budget
+    assert r.metadata["samples_used"] == (2 * P_mask if pool else 0) + budget
+    assert r.layers["allocation"].numpy().ravel()[~st1.mask].sum() == 0
+
+
+def test_uniform_sampler_needs_no_heuristic_pass(cornell32, monkeypatch):
+    import reuse_torch.adaptive as adaptive
+
+    scene, tracer = cornell32
+    calls = []
+    real = adaptive.reconstruct
+    monkeypatch.setattr(adaptive, "reconstruct", lambda *a, **k: calls.append(a[3]) or real(*a, **k))
+    render_adaptive(scene, "uniform", seed=0, mbar2=1, n2=8, tracer=tracer)
+    assert calls == [8]  # the final reconstruction only, no N_1 pass
+    calls.clear()
+    render_adaptive(scene, "covariance", seed=0, mbar2=1, n1=16, n2=8, tracer=tracer)
+    assert calls == [16, 8]
+
+
+def test_uniform_adaptive_equals_uniform_ilfr_in_distribution(cornell32):
+    """uniform with M_1 = 1 pooled + Mbar_2 = 3 is uniform ILFR at M_p = 4 (independent streams)."""
+    scene, tracer = cornell32
+    a = render_adaptive(scene, "uniform", seed=2, m1=1, mbar2=3, n2=32, tracer=tracer)
+    b = render_ilfr(scene, mp=4, n=32, seed=2, tracer=tracer)
+    assert a.metadata["samples_used"] == b.metadata["pass1_rays"]
+    rel = abs(a.layers["indirect"].mean().item() / b.layers["indirect"].mean().item() - 1)
+    assert rel < 0.03
+
+
+class ToyCentreSampler(Sampler):
+    """A sampler defined outside the package: all samples to the image centre column."""
+
+    name = "toy_centre"
+    needs = frozenset()
+
+    def score(self, stage1):
+        s = np.zeros((stage1.height, stage1.width))
+        s[:, stage1.width // 2] = 1.0
+        return s.ravel()
+
+
+def test_external_sampler_runs_through_the_pipeline(cornell32):
+    register_sampler(ToyCentreSampler)
+    scene, tracer = cornell32
+    r = render_adaptive(scene, {"type": "toy_centre"}, seed=0, m1=1, mbar2=1, n2=8, pool=False, tracer=tracer)
+    alloc = r.layers["allocation"].numpy()
+    assert alloc[:, 16].sum() == r.metadata["samples_used"] > 0
+    assert alloc.sum() - alloc[:, 16].sum() == 0
+
+
+def test_second_hit_distances_follow_the_aaf_definition(cornell32):
+    scene, tracer = cornell32
+    st1 = run_stage1(scene, tracer, {"z_min"}, seed=0, m1=3)
+    s = st1.samples
+    z = second_hit_distances(scene, s, scene.camera.num_pixels)
+    p = int(s.pixel[0])
+    d = np.linalg.norm(s.centre[s.pixel == p] - s.origin[s.pixel == p], axis=1)
+    assert z["z_max"][p] == pytest.approx(d.max())
+    assert z["z_min"][p] == pytest.approx(max(d.min(), 0.05 * scene.diagonal))
+
+
+@pytest.mark.slow
+def test_covariance_adaptive_beats_uniform_at_equal_samples():
+    """The paper's Fig. 3 claim at equal indirect samples (M = 4): measured in results/fig3_quick."""
+    scene = builtin_scene("cornell_box", 64, 64)
+    tracer = Tracer(scene)
+    seeds = range(8)
+    u = np.stack([render_ilfr(scene, mp=4, n=256, seed=k, tracer=tracer).layers["indirect"].numpy() for k in seeds])
+    a = np.stack([render_adaptive(scene, "covariance", seed=k, m1=1, n1=16, mbar2=3, n2=256, tracer=tracer)
+                  .layers["indirect"].numpy() for k in seeds])
+    assert a.var(0, ddof=1).mean() < u.var(0, ddof=1).mean()
