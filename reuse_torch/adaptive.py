@@ -27,7 +27,7 @@ from .integrators.ilfr import (
     Disks, IndirectSamples, indirect_mask, reconstruct, recursive_filter, sample_indirect, sample_variance,
 )
 from .integrators.path import Render
-from .samplers import Sampler, Stage1, allocate, get_sampler, requirements
+from .samplers import Sampler, Stage1, allocate, get_sampler, pixel_moments, requirements
 from .scene.scene import Scene
 from .tracer import Tracer
 
@@ -48,17 +48,6 @@ class Stage1Result:
     time_s: dict = field(default_factory=dict)
 
 
-def pixel_moments(pixel: np.ndarray, values: np.ndarray, P: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel mean [P, C] of per-sample values [S, C] and the variance of that mean [P, C]."""
-    values = values.reshape(len(values), -1)
-    n = np.bincount(pixel, minlength=P).astype(np.float64)[:, None]
-    s1 = np.stack([np.bincount(pixel, values[:, c], minlength=P) for c in range(values.shape[1])], 1)
-    s2 = np.stack([np.bincount(pixel, values[:, c] ** 2, minlength=P) for c in range(values.shape[1])], 1)
-    mean = np.divide(s1, n, out=np.zeros_like(s1), where=n > 0)
-    var = np.divide(s2 - n * mean**2, n * (n - 1), out=np.zeros_like(s1), where=n > 1).clip(min=0)
-    return mean, var
-
-
 def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs: set[str], rec=None,
                  oracle_variance: np.ndarray | None = None) -> Stage1:
     """The :class:`Stage1` view of stage-1 samples: only the fields in ``needs`` (cheap ones always)."""
@@ -66,14 +55,14 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
     P = cam.num_pixels
     s = samples
     value = s.rho_o * s.psi  # each sample's own estimate of its pixel's indirect radiance
-    mean, var = pixel_moments(s.pixel, value, P)
+    mean, var, _ = pixel_moments(s.pixel, value, P)
     f: dict = dict(sample_pixel=s.pixel, sample_value=value, mean=mean, var=var, mask=mask)
     if needs & {"normal", "albedo", "depth", "normal_var", "albedo_var", "depth_var"}:
         for name, v in (("normal", s.normal_o), ("albedo", s.rho_o)):
-            f[name], f[name + "_var"] = pixel_moments(s.pixel, v, P)
-        d, dv = pixel_moments(s.pixel, s.cam_dist, P)
+            f[name], f[name + "_var"], _ = pixel_moments(s.pixel, v, P)
+        d, dv, _ = pixel_moments(s.pixel, s.cam_dist, P)
         scale = max(float(d.max()), 1e-300)
-        f["depth"], f["depth_var"] = d[:, 0] / scale, dv[:, 0] / scale**2
+        f["depth"], f["depth_var"] = d / scale, dv / scale**2
     if needs & {"z_min", "z_max", "footprint"}:
         f.update(second_hit_distances(scene, s, P))
     if rec is not None:
@@ -99,10 +88,10 @@ def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fractio
     np.minimum.at(zmin, s.pixel, dist)
     zmax = np.zeros(P)
     np.maximum.at(zmax, s.pixel, dist)
-    t, _ = pixel_moments(s.pixel, s.cam_dist, P)
+    t, _, _ = pixel_moments(s.pixel, s.cam_dist, P)
     has = np.isfinite(zmin)
     zmin = np.where(has, np.maximum(zmin, floor_fraction * scene.diagonal), 0.0)
-    footprint = scene.camera.pixel_footprint(torch.from_numpy(t[:, 0])).numpy()
+    footprint = scene.camera.pixel_footprint(torch.from_numpy(t)).numpy()
     return {"z_min": zmin, "z_max": zmax, "footprint": footprint}
 
 
@@ -165,7 +154,7 @@ def run_stage2(
     final = stage1.samples if pool else None
     spent = stage1.samples.rays.sum()
     for r, budget in enumerate(per_round):
-        scores = sampler.score(st)
+        scores = sampler(st)  # checks that stage 1 has what the sampler needs
         first_scores = scores if first_scores is None else first_scores
         counts = allocate(scores, budget, cap=cap, floor=floor, mask=mask)
         new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r, progress=progress)

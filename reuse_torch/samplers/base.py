@@ -150,22 +150,22 @@ class Stage1:
 
 def pixel_moments(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixels: int
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-pixel (mean [P, 3], variance of the mean [P, 3], count [P] int64) of per-sample values.
+    """Per-pixel (mean [P, C], variance of the mean [P, C], count [P] int64) of per-sample values [S, C] (or [S]).
 
-    var = s^2 / n with the unbiased sample variance s^2; 0 where n < 2
-    (unknown), mean 0 where n = 0.
+    var = s^2 / n with the unbiased sample variance s^2 (two-pass: deviations
+    from the pixel mean, no cancellation); 0 where n < 2 (unknown), mean 0 where n = 0.
     """
     idx = np.asarray(sample_pixel, np.int64)
     x = np.asarray(sample_value, np.float64)
+    x2 = x.reshape(len(x), -1)
     n = np.bincount(idx, minlength=num_pixels)
-    total = np.zeros((num_pixels, 3))
-    np.add.at(total, idx, x)
-    mean = total / np.maximum(n, 1)[:, None]
-    sq = np.zeros((num_pixels, 3))
-    np.add.at(sq, idx, (x - mean[idx]) ** 2)
+    per_pixel = lambda v: np.stack([np.bincount(idx, v[:, c], minlength=num_pixels) for c in range(v.shape[1])], 1)  # noqa: E731
+    mean = per_pixel(x2) / np.maximum(n, 1)[:, None]
+    sq = per_pixel((x2 - mean[idx]) ** 2)
     nn = n[:, None].astype(np.float64)
     var = np.divide(sq, nn * (nn - 1), out=np.zeros_like(sq), where=nn > 1)
-    return mean, var, n
+    shape = (num_pixels,) + x.shape[1:]
+    return mean.reshape(shape), var.reshape(shape), n
 
 
 class Sampler:

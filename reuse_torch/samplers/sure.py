@@ -118,7 +118,7 @@ def sure_filter_bank(y: torch.Tensor, v: torch.Tensor, guide: Guide, scales: lis
         F, W = by_sigma[s] if s > 0 else (y, torch.ones_like(y[0]))
         filtered.append(F)
         sure.append(((F - y) ** 2 + 2 * v / W - v).mean(0))
-    (smooth, _), = cross_bilateral(torch.stack(sure), guide, [2.0])
+    (smooth, _), = cross_bilateral(torch.stack(sure), guide, [smooth_sigma])
     return smooth, torch.stack(filtered)
 
 
