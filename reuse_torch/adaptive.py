@@ -186,7 +186,7 @@ def run_stage2(
         "samples_spent": int(spent), "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
         "unsupported_rays": rec.unsupported_rays, "fallback_pixels": rec.fallback_pixels,
         **stage1.time_s, "stage2_sampling_s": t1 - t0, "final_render_s": t2 - t1,
-        "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": 0,
+        "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": final.nonfinite + rec.nonfinite,
     }
     return Render(layers, meta)
 

@@ -188,3 +188,21 @@ def test_deterministic_by_seed_however_chunked(cornell16):
     r1 = ilfr.reconstruct(scene, tracer, disks, 16, 9, rays_per_chunk=16 * 7)
     r2 = ilfr.reconstruct(scene, tracer, disks, 16, 9)
     assert np.array_equal(r1.terms.indirect, r2.terms.indirect) and np.array_equal(r1.direct, r2.direct)
+
+
+def test_nonfinite_indirect_samples_are_zeroed_and_counted(cornell16, monkeypatch):
+    import reuse_torch.integrators.ilfr as ilfr
+
+    scene, tracer = cornell16
+    real = ilfr.path_radiance
+
+    def poisoned(*args, **kwargs):
+        out = real(*args, **kwargs)
+        if kwargs.get("max_depth", -1) < 0:  # pass 1 sub-paths only
+            out.indirect[::5] = float("inf")
+        return out
+
+    monkeypatch.setattr(ilfr, "path_radiance", poisoned)
+    r = ilfr.render_ilfr(scene, mp=1, n=8, seed=0, tracer=tracer)
+    assert r.metadata["nonfinite_samples"] == len(range(0, r.metadata["indirect_samples"], 5))
+    assert all(torch.isfinite(v).all() for v in r.layers.values())

@@ -38,7 +38,7 @@ from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
-from .path import Render, path_radiance, sum_samples
+from .path import Render, path_radiance, sum_samples, zero_nonfinite
 
 SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 16 M per pixel
 
@@ -72,6 +72,7 @@ class IndirectSamples:
     rays: np.ndarray
     escaped: int = 0
     primary_missed: int = 0
+    nonfinite: int = 0  # samples whose psi was NaN/Inf, zeroed
 
     @property
     def num_samples(self) -> int:
@@ -83,7 +84,8 @@ class IndirectSamples:
             return None if a is None or b is None else np.concatenate([a, b])
         return IndirectSamples(**{k: cat(getattr(self, k), getattr(other, k)) for k in SAMPLE_FIELDS},
                                rays=self.rays + other.rays, escaped=self.escaped + other.escaped,
-                               primary_missed=self.primary_missed + other.primary_missed)
+                               primary_missed=self.primary_missed + other.primary_missed,
+                               nonfinite=self.nonfinite + other.nonfinite)
 
 
 SAMPLE_FIELDS = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "normal_o", "cam_dist", "pixel", "psi_var")
@@ -138,7 +140,7 @@ def sample_indirect(
     key2 = rng.stream_key(seed, tag, 1)
     pixel_all = np.repeat(np.arange(P), counts)
     j_all = np.arange(len(pixel_all)) - np.repeat(np.cumsum(counts) - counts, counts)
-    parts, escaped, missed = [], 0, 0
+    parts, escaped, missed, nonfinite = [], 0, 0, 0
     starts = range(0, len(pixel_all), samples_per_chunk)
     for s0 in tqdm(starts, desc="ILFR pass 1", disable=not progress, unit="chunk"):
         pix = torch.from_numpy(pixel_all[s0 : s0 + samples_per_chunk])
@@ -160,11 +162,18 @@ def sample_indirect(
         h, n_h, rho_h = _surface_frame(scene, sec, d2)
         L = path_radiance(scene, tracer, o2, d2, key, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
         psi, psi_d, var = L.direct + L.indirect, L.direct, None
+        ok, bad = zero_nonfinite(psi, psi_d)
         if psi_variance:
             L2 = path_radiance(scene, tracer, o2, d2, key2, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
             b = L2.direct + L2.indirect
+            ok2, bad2 = zero_nonfinite(b, L2.direct)
+            ok, bad = ok & ok2, int((~(ok & ok2)).sum())
             var = ((psi - b) ** 2 / 4).numpy()
             psi, psi_d = (psi + b) / 2, (L.direct + L2.direct) / 2
+        nonfinite += bad
+        if bad:  # a NaN/Inf sample becomes a black one (and is counted), never a NaN image
+            psi, psi_d = torch.where(ok[:, None], psi, 0.0), torch.where(ok[:, None], psi_d, 0.0)
+            var = None if var is None else np.where(ok.numpy()[:, None], var, 0.0)
         parts.append(dict(centre=h.numpy(), normal=n_h.numpy(), origin=x.numpy(), psi=psi.numpy(),
                           psi_direct=psi_d.numpy(), rho_h=rho_h.numpy(), rho_o=rho_o.numpy(), normal_o=n.numpy(),
                           cam_dist=t_cam.numpy(), pixel=pix.numpy(), psi_var=var))
@@ -172,7 +181,7 @@ def sample_indirect(
     empty.update(cam_dist=np.zeros(0), pixel=np.zeros(0, np.int64), psi_var=np.zeros((0, 3)) if psi_variance else None)
     parts = parts or [empty]
     cat = {k: (None if parts[0][k] is None else np.concatenate([p[k] for p in parts])) for k in SAMPLE_FIELDS}
-    return IndirectSamples(**cat, rays=counts.copy(), escaped=escaped, primary_missed=missed)
+    return IndirectSamples(**cat, rays=counts.copy(), escaped=escaped, primary_missed=missed, nonfinite=nonfinite)
 
 
 def sample_variance(samples: IndirectSamples, k: int = 12) -> np.ndarray:
@@ -230,6 +239,7 @@ class Reconstruction:
     time_s: float
 
     fallback_mask: np.ndarray  # [P] bool: pixels whose row is their pass-1 estimate
+    nonfinite: int = 0  # direct-light samples that were NaN/Inf, zeroed
 
     def supported_fraction(self, n: int) -> np.ndarray:
         """[P] N_s / N of the pixels (fallback pixels: 0)."""
@@ -289,7 +299,7 @@ def reconstruct(
     terms = PixelTerms.empty(P, psi_var is not None)
     n_support = np.zeros(P)
     fallback = np.zeros(P, bool)
-    unsupported = hits_total = 0
+    unsupported = hits_total = nonfinite = 0
     step = max(1, rays_per_chunk // n)
     chunks = range(0, P, step)
     bar = tqdm(total=P * n, desc=f"ILFR pass 2 (N={n})", disable=not progress, unit="ray", unit_scale=True)
@@ -301,7 +311,10 @@ def reconstruct(
         o_cam, d_cam = cam.generate_rays(pix, rng.uniform(key, sid, 0, 2))
         prim = tracer.intersect(o_cam, d_cam)
         L = path_radiance(scene, tracer, o_cam, d_cam, key, sid, dim0=2, max_depth=2, estimator="light", first_hits=prim)
-        direct[pixels] = sum_samples((L.emitted + L.direct).reshape(len(pixels), n, 3)).numpy() / n
+        dl = L.emitted + L.direct
+        ok, bad = zero_nonfinite(dl)
+        nonfinite += bad
+        direct[pixels] = sum_samples(torch.where(ok[:, None], dl, 0.0).reshape(len(pixels), n, 3)).numpy() / n
         x, nx, rho = _surface_frame(scene, prim, d_cam)
         valid = prim.mask & (rho.amax(1) > 0)
         rho = torch.where(valid[:, None], rho, 0.0).numpy()
@@ -339,7 +352,7 @@ def reconstruct(
     bar.close()
     mats = ReuseMatrices.concat(parts, M) if keep_matrices else None
     return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
-                          time.perf_counter() - t0, fallback)
+                          time.perf_counter() - t0, fallback, nonfinite)
 
 
 # --------------------------------------------------------------------------- recursive filtering
@@ -442,6 +455,6 @@ def render_ilfr(
         "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
         "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
         "time_pass1_s": t1 - t0, "time_radii_s": t2 - t1, "time_pass2_s": rec.time_s,
-        "time_s": t3 - t0, "nonfinite_samples": 0, "r_max": median_r and r_max_factor * median_r,
+        "time_s": t3 - t0, "nonfinite_samples": samples.nonfinite + rec.nonfinite, "r_max": median_r and r_max_factor * median_r,
     }
     return Render(layers, meta)
