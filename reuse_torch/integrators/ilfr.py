@@ -166,8 +166,8 @@ def sample_indirect(
         if psi_variance:
             L2 = path_radiance(scene, tracer, o2, d2, key2, sid, dim0=4, rr_depth=rr_depth, first_hits=sec)
             b = L2.direct + L2.indirect
-            ok2, bad2 = zero_nonfinite(b, L2.direct)
-            ok, bad = ok & ok2, int((~(ok & ok2)).sum())
+            ok = ok & zero_nonfinite(b, L2.direct)[0]
+            bad = int((~ok).sum())
             var = ((psi - b) ** 2 / 4).numpy()
             psi, psi_d = (psi + b) / 2, (L.direct + L2.direct) / 2
         nonfinite += bad
@@ -248,16 +248,21 @@ class Reconstruction:
         return frac
 
 
-def _fallback_rows(samples: IndirectSamples, pixels: np.ndarray):
-    """Each pixel's own pass-1 samples as CSR (ptr, sample index, rho_o, pass-1 ray count)."""
-    order = np.argsort(samples.pixel, kind="stable")
-    by_pixel = samples.pixel[order]
-    lo = np.searchsorted(by_pixel, pixels, side="left")
-    hi = np.searchsorted(by_pixel, pixels, side="right")
-    ptr = np.zeros(len(pixels) + 1, np.int64)
-    np.cumsum(hi - lo, out=ptr[1:])
-    idx = np.concatenate([order[a:b] for a, b in zip(lo, hi)]) if len(pixels) else np.zeros(0, np.int64)
-    return ptr, idx.astype(np.int64), samples.rho_o[idx], samples.rays[pixels]
+class _FallbackRows:
+    """Each pixel's own pass-1 samples as CSR rows (ilfr.md step 6), sorted by pixel once."""
+
+    def __init__(self, samples: IndirectSamples):
+        self.samples = samples
+        self.order = np.argsort(samples.pixel, kind="stable")
+        self.by_pixel = samples.pixel[self.order]
+
+    def rows(self, p0: int, p1: int):
+        """(ptr [p1 - p0 + 1], sample index, rho_o [., 3], pass-1 ray count [p1 - p0]) of pixels p0 .. p1 - 1."""
+        lo, hi = np.searchsorted(self.by_pixel, [p0, p1], side="left")
+        idx = self.order[lo:hi]
+        ptr = np.zeros(p1 - p0 + 1, np.int64)
+        np.cumsum(np.bincount(self.by_pixel[lo:hi] - p0, minlength=p1 - p0), out=ptr[1:])
+        return ptr, idx.astype(np.int64), self.samples.rho_o[idx], self.samples.rays[p0:p1]
 
 
 def reconstruct(
@@ -304,6 +309,7 @@ def reconstruct(
     chunks = range(0, P, step)
     bar = tqdm(total=P * n, desc=f"ILFR pass 2 (N={n})", disable=not progress, unit="ray", unit_scale=True)
     M = disks.samples.num_samples
+    fallback_rows = _FallbackRows(disks.samples)
     for p0 in chunks:
         pixels = np.arange(p0, min(P, p0 + step))
         pix = torch.from_numpy(pixels).repeat_interleave(n)
@@ -340,7 +346,7 @@ def reconstruct(
         fallback[pixels] = ~supported.reshape(len(pixels), n).any(1)
         ray_ptr = np.zeros(R + 1, np.int64)
         np.cumsum(counts, out=ray_ptr[1:])
-        mats = aggregate_pixels(ray_ptr, disk_idx, weight, rho, supported, n, M, _fallback_rows(disks.samples, pixels))
+        mats = aggregate_pixels(ray_ptr, disk_idx, weight, rho, supported, n, M, fallback_rows.rows(p0, p0 + len(pixels)))
         t = mats.pixel_terms(psi, psi_var)
         for name in ("indirect", "heuristic", "V", "C"):
             if len(getattr(t, name)):
