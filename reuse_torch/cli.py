@@ -1,6 +1,8 @@
 """Command line: ``reuse-torch render SCENE --method path --spp 256 --seed 0 --out results/render``.
 
 SCENE is a built-in scene name (``cornell_box``, ...) or a YAML scene file.
+``reuse-torch run CONFIG [--quick]`` runs an experiment config (``configs/``; the
+schema is documented in ``reuse_torch/harness/config.py``) into ``results/<name>/``.
 Bad input prints one line naming the file and the field, and exits with status 2.
 """
 
@@ -62,6 +64,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="results/render", help="output directory")
     r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<spp>spp_s<seed>)")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+    x = sub.add_parser("run", help="run an experiment config (methods x samplers x seeds) and write its report",
+                       description="Run every (point, sampler, seed) of an experiment config that is not finished "
+                                   "yet, then write results/<name>/: results.csv, results.md, images/, plots/, "
+                                   "report.json. Rerunning resumes; failed runs are retried.")
+    x.add_argument("config", help="experiment config (YAML), e.g. configs/example_tiny.yaml")
+    x.add_argument("--quick", action="store_true",
+                   help="apply the config's quick: section (fewer seeds, lower resolution, ...); "
+                        "writes <name>_quick/")
+    x.add_argument("--out", default="results", help="results root: <out>/<name>/ and <out>/cache/ (default: results)")
+    x.add_argument("--executor", choices=("local", "dask", "serial"), default=None,
+                   help="override the config's executor type (local process pool, Dask, or serial in-process)")
+    x.add_argument("--workers", type=_positive_int, default=None, help="override the executor's number of workers")
+    x.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     return p
 
 
@@ -120,7 +136,40 @@ def _adaptive_options(args) -> tuple[dict, str]:
 
 
 METHOD_OPTIONS = {"path": _path_options, "ilfr": _ilfr_options, "adaptive": _adaptive_options}
-COMMANDS = {"render": cmd_render}
+def cmd_run(args: argparse.Namespace) -> int:
+    """``reuse-torch run CONFIG``: exit 0 if every run finished, 1 if some failed, 130 if interrupted."""
+    import signal
+
+    from .harness import load_config, run_experiment, write_report
+
+    exp = load_config(args.config, quick=args.quick).with_executor(args.executor, args.workers)
+
+    def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
+        raise KeyboardInterrupt
+
+    old_handler = signal.signal(signal.SIGTERM, on_term)
+    try:
+        summary = run_experiment(exp, args.out, progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"reuse-torch: interrupted; finished runs are in {Path(args.out) / exp.name / 'runs'}; "
+              f"rerun the same command to resume", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, old_handler)
+    files = write_report(exp, args.out)
+    if not args.quiet:
+        print(f"{exp.name}: {summary.total} runs ({summary.skipped} already finished, {summary.rendered} rendered, "
+              f"{files.failed} failed) in {summary.time_s:.1f} s on executor {exp.executor.type}")
+        for path in (files.csv, files.markdown, files.manifest, *files.plots):
+            print(f"  wrote {path}")
+    if summary.reference_error:
+        print(f"reuse-torch: the reference failed: {summary.reference_error}", file=sys.stderr)
+    for run_id, error in summary.failures:
+        print(f"reuse-torch: run {run_id} failed: {error}", file=sys.stderr)
+    return 1 if (files.failed or files.missing or summary.reference_error) else 0
+
+
+COMMANDS = {"render": cmd_render, "run": cmd_run}
 
 
 def main(argv: list[str] | None = None) -> int:

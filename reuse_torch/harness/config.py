@@ -100,8 +100,8 @@ class _Checker:
     def error(self, field: str, message: str) -> InputError:
         return InputError(str(self.source), field, message)
 
-    def keys(self, doc: Any, allowed: tuple[str, ...] | list[str], field: str) -> dict:
-        where = field or "the top level"
+    def keys(self, doc: Any, allowed: tuple[str, ...] | list[str], field: str, where: str | None = None) -> dict:
+        where = where or field or "the top level"
         if not isinstance(doc, Mapping):
             raise self.error(field or "<file>", f"expected a mapping of keys, got {_kind(doc)}")
         for k in doc:
@@ -588,7 +588,7 @@ def _group(c: _Checker, g: Any, i: int, origin: dict) -> RunGroup:
     if not isinstance(method, str) or method not in METHODS:
         raise c.error(_join(f, "method"), f"unknown method {method!r}; known: {', '.join(sorted(METHODS))}")
     params = method_params(method)
-    g = c.keys(g, tuple(GROUP_META_KEYS) + tuple(params), f)
+    g = c.keys(g, tuple(GROUP_META_KEYS) + tuple(params), f, f"{f} (method {method})")
     sweep = _choice(SWEEPS)(c, _join(f, "sweep"), g.get("sweep", "product"))
     values: dict[str, list] = {}
     for key, spec in params.items():

@@ -33,6 +33,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
+from ..errors import InputError
 from .config import ExecutorSpec
 
 THREAD_ENV = "REUSE_TORCH_TRACE_THREADS"
@@ -144,14 +145,20 @@ class DaskExecutor:
     def __enter__(self) -> "DaskExecutor":
         import logging
 
-        from distributed import Client, LocalCluster
-
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as e:
+            raise InputError(None, "executor.type", f"type dask needs Dask: pip install 'dask[distributed]' ({e})") from e
         if self.address is None:
             self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                          dashboard_address=None, silence_logs=logging.ERROR)
             self._client = Client(self._cluster)
         else:
-            self._client = Client(self.address)
+            try:
+                self._client = Client(self.address, timeout="30s")
+            except (OSError, TimeoutError) as e:
+                raise InputError(None, "executor.address",
+                                 f"cannot connect to the Dask scheduler at {self.address}: {e}") from e
         self._client.register_plugin(SingleThreadPlugin(), name="reuse-torch-single-thread")
         return self
 

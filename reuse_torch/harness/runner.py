@@ -1,7 +1,8 @@
 """Experiment execution: config points x seeds -> runs -> tasks -> run records on disk.
 
 - :func:`expand_runs`: every (point, seed) of an :class:`Experiment` becomes a
-  :class:`RunSpec` with a stable id ``<method>-<sampler>-<rates>-<hash>-s<seed>``;
+  :class:`RunSpec` with a stable id ``<method>-<sampler>-<rates>-<hash>-s<seed>``
+  (e.g. ``adaptive-covariance-m1=1_n1=16_mbar2=3_n2=32_pool-e83725ab61-s0``);
   the hash covers the scene (built-in name, or file stem and content hash),
   the resolution, the method, every parameter (defaults included) and the
   sampler with all its parameters, so the same run always gets the same id.
@@ -42,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from .config import RATE_KEYS, Experiment, Point
 
 RUNS_DIR = "runs"
@@ -74,15 +76,13 @@ def _canonical(obj: Any) -> str:
 
 
 def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")
+    return re.sub(r"[^A-Za-z0-9._=]+", "-", text).strip("-")
 
 
 def _rate_slug(key: str, v: Any) -> str:
     if isinstance(v, bool):
         return key if v else f"no{key}"
-    if isinstance(v, float):
-        return f"{key}{v:g}"
-    return f"{key}{v}"
+    return f"{key}={v:g}" if isinstance(v, float) else f"{key}={v}"
 
 
 def point_key(exp: Experiment, p: Point) -> dict:
@@ -94,11 +94,11 @@ def point_key(exp: Experiment, p: Point) -> dict:
 
 
 def point_id(exp: Experiment, p: Point) -> str:
-    """``<method>[-<sampler>]-<rates>-<hash10>``: readable, and unique through the hash."""
+    """``<method>[-<sampler>]-<key>=<value>_...-<hash10>``: readable, and unique through the hash."""
     digest = hashlib.sha256(_canonical(point_key(exp, p)).encode()).hexdigest()[:10]
     parts = [p.method] + ([_slug(p.sampler.label)] if p.sampler else [])
-    parts += [_rate_slug(k, p.params[k]) for k in RATE_KEYS.get(p.method, ()) if k in p.params]
-    return "-".join(parts + [digest])
+    rates = "_".join(_rate_slug(k, p.params[k]) for k in RATE_KEYS.get(p.method, ()) if k in p.params)
+    return "-".join(parts + ([rates] if rates else []) + [digest])
 
 
 def expand_runs(exp: Experiment) -> list[RunSpec]:
@@ -201,6 +201,31 @@ def _scene_and_tracer(scene: str, width: int, height: int, threads: int):
     return s, Tracer(s, threads=threads)
 
 
+@functools.lru_cache(maxsize=None)
+def _warm_up(method: str, needs: frozenset = frozenset()) -> None:
+    """Render a tiny built-in scene once per process and method before anything is timed.
+
+    The first call of the numba kernels in a process loads (or compiles) them,
+    ~1 s that would otherwise be charged to whichever run came first. Results
+    do not depend on it: every render is a pure function of its inputs.
+    """
+    from ..integrators import METHODS
+
+    scene, tracer = _scene_and_tracer("cornell_box", 8, 8, _trace_threads())
+    try:
+        if method == "path":
+            METHODS["path"](scene, spp=1, seed=0, tracer=tracer)
+        elif method == "ilfr":
+            METHODS["ilfr"](scene, mp=1, n=2, seed=0, tracer=tracer)
+        elif method == "adaptive":
+            from ..adaptive import run_stage1, run_stage2
+
+            st1 = run_stage1(scene, tracer, set(needs), 0, 1, 2)
+            run_stage2(scene, tracer, st1, "uniform", 0, mbar2=1.0, n2=2, n1=2)
+    except Exception:  # noqa: BLE001  (a warm-up never fails a run; the run reports its own errors)
+        pass
+
+
 def _trace_threads() -> int:
     return max(1, int(os.environ.get("REUSE_TORCH_TRACE_THREADS", "1")))
 
@@ -251,6 +276,7 @@ def execute_task(task: Task) -> list[TaskResult]:
         return _execute_adaptive(task, scene, tracer)
     from ..integrators import METHODS
 
+    _warm_up(task.method)
     out = []
     for r in task.runs:
         t0 = time.perf_counter()
@@ -267,11 +293,12 @@ def _execute_adaptive(task: Task, scene, tracer) -> list[TaskResult]:
     from ..adaptive import RECONSTRUCTION_FIELDS, run_stage1, run_stage2
     from ..samplers import get_sampler, requirements
 
-    t0 = time.perf_counter()
     m1, n1 = task.stage1["m1"], task.stage1["n1"]
     try:
         samplers = [get_sampler(r.sampler) for r in task.runs]
         needs = requirements(samplers)
+        _warm_up("adaptive", frozenset(needs))
+        t0 = time.perf_counter()
         st1 = run_stage1(scene, tracer, needs, task.seed, m1, n1)
     except Exception as e:  # noqa: BLE001
         return [TaskResult(r.run_id, "failed", f"stage 1: {_error(e)}") for r in task.runs]
@@ -424,7 +451,7 @@ def refresh_metrics(exp: Experiment, exp_dir: Path, runs: Iterable[RunSpec], ref
         rec = load_record(exp_dir, r.run_id)
         if rec is None or rec.get("status") != "ok":
             continue
-        if rec.get("reference") == want and list(rec.get("metrics") or {}) == list(exp.metrics):
+        if rec.get("reference") == want and set(rec.get("metrics") or {}) == set(exp.metrics):
             continue
         _, exr = run_paths(exp_dir, r.run_id)
         try:
@@ -507,6 +534,8 @@ def run_experiment(
                         bar.update(1)
                         if on_record is not None:
                             on_record(rec)
+        except InputError as e:  # the executor's (e.g. an unreachable scheduler): locate it in the config
+            raise InputError(e.source or exp.source, e.field, e.message) from e
         finally:
             bar.close()
     if summary.reference is not None:

@@ -1,0 +1,17 @@
+# Figure 2 (method.md, section 7): the variance of ILFR splits into a variance
+# term and a covariance term. (a) M_p = 1, N = 128; (b) M_p = 16, N = 128
+# (variance-term dominated); (c) M_p = 1, N = 1024 (covariance-term dominated).
+# Claim: Var(a) ~ Var(b) + Var(c), read off images/*.exr (variance layer) and
+# plots/variance_maps.png; variance_maps also stores V, C and the prediction.
+name: fig2_variance_split
+scene: cornell_box
+resolution: [128, 128]
+seeds: 32                       # the paper used 256 independent renders
+reference: {method: path, spp: 4096, seed: 1000}
+runs:
+  - method: ilfr
+    sweep: zip
+    mp: [1, 16, 1]
+    n: [128, 128, 1024]
+    variance_maps: true
+quick: {seeds: 4, resolution: [32, 32], reference: {spp: 256}}

@@ -1,0 +1,21 @@
+# Figure 3: uniform ILFR at M_p = 1, 4, 5 (N = 512) against adaptive ILFR with
+# the covariance sampler (M_1 = 1, N_1 = 16, Mbar_2 = 3, N_2 = 512, pooled: M = 4).
+# Claim: adaptive has lower variance than uniform at equal M (4) and at equal
+# time (5); its mean heuristic map (images/*.heuristic.png) predicts the variance map.
+name: fig3_uniform_vs_adaptive
+scene: cornell_box
+resolution: [128, 128]
+seeds: 16
+reference: {method: path, spp: 4096, seed: 1000}
+runs:
+  - method: ilfr
+    mp: [1, 4, 5]
+    n: 512
+  - method: adaptive
+    sampler: covariance
+    m1: 1
+    n1: 16
+    mbar2: 3
+    n2: 512
+    pool: true
+quick: {seeds: 3, resolution: [32, 32], n: 64, n2: 64, reference: {spp: 256}}

@@ -1,0 +1,17 @@
+# Figure 4: M_1 + Mbar_2 = 8 with M_1 = 1 .. 7 (covariance sampler, N_2 = 512).
+# Claim: time grows with M_1; variance is not monotone and differs little,
+# so M_1 = 1 is the default.
+name: fig4_m1_sweep
+scene: cornell_box
+resolution: [128, 128]
+seeds: 16
+reference: {method: path, spp: 4096, seed: 1000}
+runs:
+  - method: adaptive
+    sampler: covariance
+    sweep: zip                  # pairs the lists: (1, 7), (2, 6), ..., (7, 1)
+    m1: [1, 2, 3, 4, 5, 6, 7]
+    mbar2: [7, 6, 5, 4, 3, 2, 1]
+    n1: 16
+    n2: 512
+quick: {seeds: 2, resolution: [32, 32], n2: 64, reference: {spp: 256}}
