@@ -8,10 +8,11 @@ scene: cornell_box
 resolution: [128, 128]
 seeds: 32                       # the paper used 256 independent renders
 reference: {method: path, spp: 4096, seed: 1000}
+metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
 runs:
   - method: ilfr
     sweep: zip
     mp: [1, 16, 1]
     n: [128, 128, 1024]
     variance_maps: true
-quick: {seeds: 4, resolution: [32, 32], reference: {spp: 256}}
+quick: {seeds: 8, resolution: [48, 48], reference: {spp: 2048}}

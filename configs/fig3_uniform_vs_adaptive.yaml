@@ -7,6 +7,7 @@ scene: cornell_box
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
+metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
 runs:
   - method: ilfr
     mp: [1, 4, 5]
@@ -18,4 +19,4 @@ runs:
     mbar2: 3
     n2: 512
     pool: true
-quick: {seeds: 3, resolution: [32, 32], n: 64, n2: 64, reference: {spp: 256}}
+quick: {seeds: 8, resolution: [64, 64], n: 256, n2: 256, reference: {spp: 2048}}

@@ -6,6 +6,7 @@ scene: cornell_box
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
+metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
 runs:
   - method: adaptive
     sampler: covariance
@@ -14,4 +15,4 @@ runs:
     mbar2: [7, 6, 5, 4, 3, 2, 1]
     n1: 16
     n2: 512
-quick: {seeds: 2, resolution: [32, 32], n2: 64, reference: {spp: 256}}
+quick: {seeds: 6, resolution: [48, 48], n2: 256, reference: {spp: 2048}}

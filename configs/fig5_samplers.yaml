@@ -8,6 +8,7 @@ scene: boxes_room
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
+metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
 runs:
   - method: ilfr
     mp: 8
@@ -26,4 +27,4 @@ runs:
     mbar2: 8
     n2: 512
     pool: false
-quick: {seeds: 2, resolution: [32, 32], n: 64, n2: 64, reference: {spp: 256}}
+quick: {seeds: 6, resolution: [64, 64], n: 256, n2: 256, reference: {spp: 2048}}

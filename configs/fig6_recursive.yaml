@@ -6,6 +6,7 @@ scene: staircase
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
+metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
 runs:
   - method: ilfr
     mp: 8
@@ -17,4 +18,4 @@ runs:
     mbar2: 7
     n2: 512
     recursive_passes: [0, 1]
-quick: {seeds: 2, resolution: [32, 32], n: 64, n2: 64, reference: {spp: 256}}
+quick: {seeds: 6, resolution: [64, 64], n: 256, n2: 256, reference: {spp: 2048}}

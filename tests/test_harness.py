@@ -226,13 +226,14 @@ def test_cli_terminated_and_resumed(tmp_path):
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     runs = out / "small" / "runs"
     deadline = time.time() + 60
-    while time.time() < deadline and proc.poll() is None and len(list(runs.glob("*.json"))) < 2:
+    finished = lambda: [p for p in runs.glob("*.json") if not p.name.startswith(".")]  # noqa: E731  (not atomic-write temps)
+    while time.time() < deadline and proc.poll() is None and len(finished()) < 2:
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "rerun the same command to resume" in err
-    done = len(list(runs.glob("*.json")))
+    done = len(finished())
     assert 2 <= done < 15 and not (out / "small" / "results.csv").exists()
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -459,3 +460,16 @@ def test_every_shipped_config_is_valid(path):
         exp = load_config(path, quick=quick)
         runs = expand_runs(exp)
         assert runs and len({r.run_id for r in runs}) == len(runs)
+
+
+def test_indirect_metrics_compare_the_indirect_layers():
+    from reuse_torch import metrics
+    from reuse_torch.harness.runner import compute_metrics
+
+    rs = np.random.default_rng(0)
+    run = {k: rs.uniform(size=(4, 5, 3)) for k in ("image", "indirect")}
+    ref = {k: rs.uniform(size=(4, 5, 3)) for k in ("image", "indirect")}
+    m = compute_metrics(run, ref, ["rmse", "rmse_indirect", "relmse_indirect"])
+    assert m["rmse"] == metrics.rmse(run["image"], ref["image"])
+    assert m["rmse_indirect"] == metrics.rmse(run["indirect"], ref["indirect"]) != m["rmse"]
+    assert m["relmse_indirect"] == metrics.relmse(run["indirect"], ref["indirect"])

@@ -17,7 +17,8 @@ lists the allowed ones. A complete, commented example::
       spp: 1024                    #   default 1024
       seed: 1000                   #   default 1000; must not be one of the run seeds
       # max_depth: -1, rr_depth: 5, estimator: mis   (path tracer options, these defaults)
-    metrics: [rmse, relmse]        # optional, default [rmse, relmse]; also: mse
+    metrics: [rmse, relmse]        # optional, default [rmse, relmse]; also: mse, and rmse_indirect,
+                                   #   relmse_indirect, mse_indirect (on the indirect layer alone)
     executor:                      # optional, default {type: local, workers: <cores>}
       type: local                  #   local: a process pool, one torch thread per worker
       workers: 2                   #   dask: distributed; serial: in this process (debugging)
@@ -81,7 +82,7 @@ EXECUTOR_TYPES = ("local", "dask", "serial")
 #: group keys that are not method parameters
 GROUP_META_KEYS = ("method", "sweep")
 SWEEPS = ("product", "zip")
-METRIC_NAMES = ("rmse", "relmse", "mse")
+METRIC_NAMES = ("rmse", "relmse", "mse", "rmse_indirect", "relmse_indirect", "mse_indirect")
 DEFAULT_METRICS = ("rmse", "relmse")
 DEFAULT_REFERENCE = {"method": "path", "spp": 1024, "seed": 1000, "max_depth": -1, "rr_depth": 5, "estimator": "mis"}
 ESTIMATORS = ("mis", "bsdf", "light")

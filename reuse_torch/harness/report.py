@@ -210,14 +210,16 @@ def aggregate_images(exp: Experiment, exp_dir: Path, ps: PointStats) -> tuple[di
     for rec in ps.records:
         layers, _ = read_exr(run_paths(exp_dir, rec["run_id"])[1])
         seeds.append(rec["seed"])
-        for name in ("image", *MEAN_LAYERS):
+        for name in ("image", "indirect", *MEAN_LAYERS):
             if name in layers:
                 moments.setdefault(name, RunningMoments()).add(layers[name])
     out: dict[str, np.ndarray] = {}
-    if "image" in moments:
-        out["image"] = np.asarray(moments["image"].mean)
-        if moments["image"].count >= 2:
-            out["variance"] = np.asarray(moments["image"].variance(ddof=1))
+    for name, var_name in (("image", "variance"), ("indirect", "indirect_variance")):
+        if name in moments and moments[name].count == len(ps.records):
+            if name == "image":
+                out["image"] = np.asarray(moments[name].mean)
+            if moments[name].count >= 2:
+                out[var_name] = np.asarray(moments[name].variance(ddof=1))
     for name in MEAN_LAYERS:  # only layers every finished run has
         if name in moments and moments[name].count == len(ps.records):
             out[name] = np.asarray(moments[name].mean)
@@ -353,8 +355,10 @@ def write_report(exp: Experiment, out_root: str | os.PathLike = "results") -> Re
         layers, meta = aggregate_images(exp, exp_dir, ps)
         written = save_image(exp_dir / "images" / ps.point_id, layers, meta)
         images += written
-        if "variance" in layers:
-            var_maps.append((_point_title(exp, ps.point), layers["variance"]))
+        # the variance of what the methods reconstruct (direct light is estimated apart, not reused)
+        key = "indirect_variance" if "indirect_variance" in layers else "variance"
+        if key in layers:
+            var_maps.append((_point_title(exp, ps.point), layers[key]))
     metric = "rmse" if "rmse" in exp.metrics else exp.metrics[0]
     plots = [
         plot_error(exp, stats, "time_s", metric, exp_dir / "plots" / f"{metric}_vs_time.png"),

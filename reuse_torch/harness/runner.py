@@ -334,10 +334,20 @@ def samples_spent(method: str, params: dict, metadata: dict, width: int, height:
 
 
 # --------------------------------------------------------------------------- records on disk
-def compute_metrics(image: np.ndarray, reference: np.ndarray, names: Iterable[str]) -> dict[str, float]:
-    """``{name: metric(image, reference)}`` in float64 (full precision)."""
+def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict[str, float]:
+    """``{name: metric(run layer, reference layer)}`` in float64 (full precision).
+
+    ``rmse`` compares the ``image`` layers; ``rmse_indirect`` (likewise
+    ``relmse_indirect``, ``mse_indirect``) the ``indirect`` layers, the part
+    the reuse methods reconstruct (direct light is estimated apart and not reused).
+    """
     fns = _metric_functions()
-    return {n: float(fns[n](image, reference)) for n in names}
+    out = {}
+    for n in names:
+        fn, _, part = n.partition("_")
+        layer = part or "image"
+        out[n] = float(fns[fn](layers[layer], reference[layer]))
+    return out
 
 
 def run_paths(exp_dir: Path, run_id: str) -> tuple[Path, Path]:
@@ -365,11 +375,15 @@ def is_finished(exp_dir: Path, run_id: str) -> bool:
 
 @dataclass
 class Reference:
-    """The reference image (float32, as stored) and where it lives."""
+    """The reference layers (float32, as stored: image, direct, indirect, ...) and where they live."""
 
     id: str
     path: Path
-    image: np.ndarray
+    layers: dict
+
+    @property
+    def image(self) -> np.ndarray:
+        return self.layers["image"]
 
     def describe(self, exp_dir: Path) -> dict:
         return {"id": self.id, "file": os.path.relpath(self.path, exp_dir)}
@@ -390,7 +404,7 @@ def load_reference(exp: Experiment, out_root: str | os.PathLike) -> Reference | 
         return None
     if layers["image"].shape[:2] != (exp.resolution[1], exp.resolution[0]):
         return None
-    return Reference(reference_id(exp), path, layers["image"])
+    return Reference(reference_id(exp), path, layers)
 
 
 def write_reference(exp: Experiment, out_root: str | os.PathLike, res: TaskResult) -> Reference:
@@ -402,7 +416,7 @@ def write_reference(exp: Experiment, out_root: str | os.PathLike, res: TaskResul
     meta = {**res.metadata, "reference_id": reference_id(exp), "scene_key": exp.scene_key,
             "git_revision": git_revision()}
     save_image(path.with_suffix(""), res.layers, meta)
-    return Reference(reference_id(exp), path, res.layers["image"])
+    return Reference(reference_id(exp), path, {k: np.asarray(v, np.float32) for k, v in res.layers.items()})
 
 
 def write_run(exp: Experiment, exp_dir: Path, run: RunSpec, res: TaskResult, reference: Reference | None) -> dict:
@@ -422,7 +436,7 @@ def write_run(exp: Experiment, exp_dir: Path, run: RunSpec, res: TaskResult, ref
                       "time_s": meta.get("time_s"), "git_revision": git_revision()}
             write_exr(exr_path, res.layers, header)
             if reference is not None:
-                metrics = compute_metrics(res.layers["image"], reference.image, exp.metrics)
+                metrics = compute_metrics(res.layers, reference.layers, exp.metrics)
         except Exception as e:  # noqa: BLE001
             status, error, metrics = "failed", _error(e), {}
     record = {
@@ -456,7 +470,7 @@ def refresh_metrics(exp: Experiment, exp_dir: Path, runs: Iterable[RunSpec], ref
         _, exr = run_paths(exp_dir, r.run_id)
         try:
             layers, _ = read_exr(exr)
-            rec["metrics"] = compute_metrics(layers["image"], reference.image, exp.metrics)
+            rec["metrics"] = compute_metrics(layers, reference.layers, exp.metrics)
             rec["reference"] = want
         except Exception as e:  # noqa: BLE001
             rec.update(status="failed", error=f"metrics: {_error(e)}", metrics={}, reference=None)

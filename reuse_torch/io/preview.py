@@ -99,7 +99,7 @@ def write_false_color_png(
 
 
 #: layers holding statistics rather than radiance: previewed in false colour
-FALSE_COLOR_LAYERS = ("variance", "V", "C", "predicted_variance", "heuristic", "support", "allocation", "score")
+FALSE_COLOR_LAYERS = ("variance", "indirect_variance", "V", "C", "predicted_variance", "heuristic", "support", "allocation", "score")
 
 
 def save_image(

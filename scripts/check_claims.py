@@ -1,0 +1,138 @@
+#!/usr/bin/env python
+"""Check the seed paper's relative claims (method.md, section 7) on finished experiments.
+
+Reads ``results/<exp>/results.csv`` and the per-point mean/variance EXRs the
+harness wrote (``images/<point_id>.exr``) and prints, per figure, the numbers
+the claim is about and whether it held. Writes the same as Markdown.
+
+    python scripts/check_claims.py [--root results] [--suffix _quick] [--out results/claims.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from reuse_torch.io import atomic_write_text, read_exr
+
+
+def points(exp_dir: Path) -> dict[str, dict]:
+    """point_id -> {rows, mean RMSE of the indirect image, its stderr, mean time, samples,
+    per-pixel variance over seeds of the indirect image (mean over pixels), V, C}."""
+    rows = defaultdict(list)
+    with open(exp_dir / "results.csv") as f:
+        for r in csv.DictReader(f):
+            if r["status"] == "ok":
+                rows[r["point_id"]].append(r)
+    out = {}
+    for pid, rs in rows.items():
+        # the reuse methods differ in the indirect light; direct light is estimated apart (and alike)
+        key = "rmse_indirect" if "rmse_indirect" in rs[0] else "rmse"
+        rmse = np.array([float(r[key]) for r in rs])
+        layers, _ = read_exr(exp_dir / "images" / f"{pid}.exr")
+        var_key = "indirect_variance" if "indirect_variance" in layers else "variance"
+        out[pid] = {
+            "row": rs[0], "n": len(rs), "rmse": rmse.mean(), "rmse_se": rmse.std(ddof=1) / math.sqrt(len(rs)) if len(rs) > 1 else math.nan,
+            "time": np.mean([float(r["time_s"]) for r in rs]), "samples": np.mean([float(r["samples_spent"]) for r in rs]),
+            "var": float(layers[var_key].mean()) if var_key in layers else math.nan,
+            "V": float(layers["V"].mean()) if "V" in layers else math.nan,
+            "C": float(layers["C"].mean()) if "C" in layers else math.nan,
+        }
+    return out
+
+
+def find(pts: dict, **want) -> dict:
+    """The one point whose CSV row matches ``want`` (values compared as strings)."""
+    hits = [p for p in pts.values() if all(str(p["row"].get(k, "")) == str(v) for k, v in want.items())]
+    if len(hits) != 1:
+        raise KeyError(f"{len(hits)} points match {want}")
+    return hits[0]
+
+
+def fig2(pts) -> list[str]:
+    a, b, c = find(pts, mp=1, n=128), find(pts, mp=16, n=128), find(pts, mp=1, n=1024)
+    held = 0.5 < a["var"] / (b["var"] + c["var"]) < 2 and b["V"] > b["C"] and c["C"] > c["V"]
+    return [f"Var(a) = {a['var']:.3g}, Var(b) + Var(c) = {b['var'] + c['var']:.3g} (ratio {a['var'] / (b['var'] + c['var']):.2f}); "
+            f"(b) V/C = {b['V'] / b['C']:.2f}, (c) C/V = {c['C'] / c['V']:.2f}", "held" if held else "not held"]
+
+
+def fig3(pts) -> list[str]:
+    u4, u5 = find(pts, method="ilfr", mp=4), find(pts, method="ilfr", mp=5)
+    ad = find(pts, method="adaptive", sampler="covariance")
+    held = ad["var"] < u4["var"]
+    return [f"variance: adaptive {ad['var']:.3g} vs uniform M=4 {u4['var']:.3g} (x{ad['var'] / u4['var']:.2f}), M=5 {u5['var']:.3g} "
+            f"(x{ad['var'] / u5['var']:.2f}); time adaptive {ad['time']:.1f} s, M=4 {u4['time']:.1f} s, M=5 {u5['time']:.1f} s; "
+            f"RMSE {ad['rmse']:.4f} / {u4['rmse']:.4f} / {u5['rmse']:.4f}", "held" if held else "not held"]
+
+
+def fig4(pts) -> list[str]:
+    ps = sorted(pts.values(), key=lambda p: int(p["row"]["m1"]))
+    times = [p["time"] for p in ps]
+    var = [p["var"] for p in ps]
+    grows = np.corrcoef(range(len(times)), times)[0, 1] > 0.5
+    spread = (max(var) - min(var)) / np.mean(var)
+    return [f"M_1 = 1..{len(ps)}: time {', '.join(f'{t:.1f}' for t in times)} s; variance {', '.join(f'{v:.3g}' for v in var)} "
+            f"(spread {spread:.0%}); best M_1 = {int(ps[int(np.argmin(var))]['row']['m1'])}",
+            "held" if grows and spread < 0.5 else "partly held" if grows or spread < 0.5 else "not held"]
+
+
+def fig5(pts) -> list[str]:
+    names = {"uniform": find(pts, method="ilfr")}
+    for s in ("covariance", "geometric", "contrast", "entropy", "sure"):
+        names[s] = find(pts, method="adaptive", sampler=s)
+    order = sorted(names, key=lambda k: names[k]["rmse"])
+    held = names["covariance"]["rmse"] < names["uniform"]["rmse"]
+    return [" < ".join(f"{k} {names[k]['rmse']:.4f}" for k in order) + " (paper: covariance < geometric < contrast < entropy < SURE = uniform)",
+            ("held" if order[0] == "covariance" else "partly held: covariance beats uniform") if held else "not held"]
+
+
+def fig6(pts) -> list[str]:
+    plain = find(pts, method="ilfr", recursive_passes=0)
+    rf = find(pts, method="ilfr", recursive_passes=1)
+    ad = find(pts, method="adaptive", recursive_passes=0)
+    adrf = find(pts, method="adaptive", recursive_passes=1)
+    best = min((plain, rf, ad, adrf), key=lambda p: p["rmse"])
+    held = best is ad
+    return [f"RMSE plain {plain['rmse']:.4f}, recursive {rf['rmse']:.4f}, adaptive {ad['rmse']:.4f}, adaptive + recursive {adrf['rmse']:.4f}; "
+            f"variance plain {plain['var']:.3g}, recursive {rf['var']:.3g}", "held" if held else "not held"]
+
+
+CLAIMS = {
+    "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
+    "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
+    "fig4_m1_sweep": ("Fig. 4: time grows with M_1; variance not monotone, differs little", fig4),
+    "fig5_samplers": ("Fig. 5: RMSE order of the samplers at equal budget", fig5),
+    "fig6_recursive": ("Fig. 6: adaptive alone lowest RMSE; recursive filtering smooths but adds bias", fig6),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", default="results")
+    ap.add_argument("--suffix", default="_quick")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    lines = ["| experiment | claim | measured | outcome |", "|---|---|---|---|"]
+    for name, (claim, check) in CLAIMS.items():
+        exp_dir = Path(args.root) / f"{name}{args.suffix}"
+        if not (exp_dir / "results.csv").exists():
+            lines.append(f"| {name}{args.suffix} | {claim} | not run | - |")
+            continue
+        try:
+            measured, outcome = check(points(exp_dir))
+        except (KeyError, ValueError) as e:
+            measured, outcome = f"cannot evaluate: {e}", "-"
+        lines.append(f"| {name}{args.suffix} | {claim} | {measured} | {outcome} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        atomic_write_text(args.out, text)
+
+
+if __name__ == "__main__":
+    main()
