@@ -26,7 +26,7 @@ from . import rng
 from .integrators.ilfr import (
     Disks, IndirectSamples, indirect_mask, reconstruct, recursive_filter, sample_indirect, sample_variance,
 )
-from .integrators.path import Render
+from .integrators.path import Render, image_layers
 from .samplers import Sampler, Stage1, allocate, get_sampler, pixel_moments, requirements
 from .scene.scene import Scene
 from .tracer import Tracer
@@ -173,13 +173,11 @@ def run_stage2(
     rec = reconstruct(scene, tracer, disks, n2, seed, psi=psi, progress=progress)
     t2 = time.perf_counter()
     cam = scene.camera
-    shape = (cam.height, cam.width)
-    img = lambda a, sh=shape: torch.from_numpy(np.ascontiguousarray(a, np.float64)).reshape(*sh, *np.shape(a)[1:])  # noqa: E731
-    layers = {
-        "image": img(rec.direct + rec.terms.indirect), "direct": img(rec.direct), "indirect": img(rec.terms.indirect),
-        "heuristic": img(rec.terms.heuristic), "support": img(rec.supported_fraction(n2)),
-        "score": img(np.nan_to_num(first_scores, nan=0.0, posinf=0.0, neginf=0.0)), "allocation": img(final.rays.astype(np.float64)),
-    }
+    layers = image_layers(
+        cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
+        heuristic=rec.terms.heuristic, support=rec.supported_fraction(n2),
+        score=np.nan_to_num(first_scores, nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
+    )
     meta = {
         "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": n2,
         "mbar2": mbar2, "pool": pool, "rounds": rounds, "width": cam.width, "height": cam.height,
@@ -205,7 +203,6 @@ def render_adaptive(
     oracle_variance: np.ndarray | None = None,
     tracer: Tracer | None = None,
     progress: bool = False,
-    **_ignored,
 ) -> Render:
     """Two-stage adaptive ILFR with one sampler (defaults: the seed paper's covariance setting)."""
     tracer = tracer or Tracer(scene)

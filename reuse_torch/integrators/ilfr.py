@@ -38,7 +38,7 @@ from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
-from .path import Render, path_radiance, sum_samples, zero_nonfinite
+from .path import Render, image_layers, path_radiance, sum_samples, zero_nonfinite
 
 SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 16 M per pixel
 
@@ -412,7 +412,6 @@ def render_ilfr(
     tracer: Tracer | None = None,
     progress: bool = False,
     counts: np.ndarray | None = None,
-    **_ignored,
 ) -> Render:
     """ILFR image with uniform M_p = ``mp`` (or explicit per-pixel ``counts``) and N = ``n``.
 
@@ -439,21 +438,12 @@ def render_ilfr(
     s2 = sample_variance(samples) if variance_maps else None
     rec = reconstruct(scene, tracer, disks, n, seed, psi=psi, psi_var=s2, progress=progress)
     t3 = time.perf_counter()
-    shape = (cam.height, cam.width, 3)
-    as_image = lambda a, s=shape: torch.from_numpy(np.ascontiguousarray(a)).reshape(s)  # noqa: E731
-    indirect = rec.terms.indirect
-    layers = {
-        "image": as_image(rec.direct + indirect),
-        "direct": as_image(rec.direct),
-        "indirect": as_image(indirect),
-        "heuristic": as_image(rec.terms.heuristic, shape[:2]),
-        "support": as_image(rec.supported_fraction(n), shape[:2]),
-    }
+    layers = image_layers(cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
+                          heuristic=rec.terms.heuristic, support=rec.supported_fraction(n))
     if variance_maps:
         ns2 = np.maximum(rec.n_support, 1)[:, None] ** 2
-        layers["V"] = as_image(rec.terms.V / ns2)
-        layers["C"] = as_image(rec.terms.C / ns2)
-        layers["predicted_variance"] = as_image(rec.terms.predicted_variance(rec.n_support))
+        layers.update(image_layers(cam, V=rec.terms.V / ns2, C=rec.terms.C / ns2,
+                                   predicted_variance=rec.terms.predicted_variance(rec.n_support)))
     meta = {
         "method": "ilfr", "scene": scene.name, "seed": seed, "mp": mp, "n": n, "width": cam.width, "height": cam.height,
         "indirect_samples": samples.num_samples, "pass1_rays": int(samples.rays.sum()), "escaped": samples.escaped,

@@ -137,6 +137,12 @@ class Render:
         return self.layers["image"]
 
 
+def image_layers(camera, **per_pixel: np.ndarray) -> dict[str, torch.Tensor]:
+    """Named layers [H, W, ...] float64 from per-pixel arrays [P, ...] (row-major pixels)."""
+    return {k: torch.from_numpy(np.ascontiguousarray(v, np.float64)).reshape(camera.height, camera.width, *np.shape(v)[1:])
+            for k, v in per_pixel.items()}
+
+
 def zero_nonfinite(*values: torch.Tensor) -> tuple[torch.Tensor, int]:
     """[R] bool mask of samples whose values are all finite, and the count of the others.
 
