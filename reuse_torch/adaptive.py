@@ -3,7 +3,8 @@
 Stage 1 (heuristic computation): M_1 indirect samples per pixel, a cheap
 reconstruction at N_1 rays; a sampler maps the result (:class:`Stage1`) to
 per-pixel scores. Stage 2 (final rendering): a budget M_2 = Mbar_2 x P of new
-samples is allocated by score (:func:`allocate`), traced, pooled with the
+samples (P: the pixels that see a non-black surface, the only ones that need
+indirect light) is allocated by score (:func:`allocate`), traced, pooled with the
 stage-1 samples or not (the paper's fair comparisons need both), radii are
 recomputed on the final set, and the image is reconstructed at N_2.
 
@@ -23,6 +24,7 @@ import numpy as np
 import torch
 
 from . import rng
+from .errors import InputError
 from .integrators.ilfr import (
     Disks, IndirectSamples, indirect_mask, reconstruct, recursive_filter, sample_indirect, sample_variance,
 )
@@ -48,6 +50,22 @@ class Stage1Result:
     time_s: dict = field(default_factory=dict)
 
 
+def ray_moments(pixel: np.ndarray, value: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel mean [P, 3] and variance of the mean [P, 3] over all ``rays`` [P] pass-1 rays of each pixel.
+
+    Rays that made no sample (the primary or the secondary ray escaped)
+    are zeros of the pixel's estimator, so they count: mean = sum / M_p, not sum / (samples with a disk).
+    """
+    P = len(rays)
+    n = rays.astype(np.float64)[:, None]
+    s1 = np.stack([np.bincount(pixel, value[:, c], minlength=P) for c in range(3)], 1)
+    mean = np.divide(s1, n, out=np.zeros_like(s1), where=n > 0)
+    dev = np.stack([np.bincount(pixel, (value[:, c] - mean[pixel, c]) ** 2, minlength=P) for c in range(3)], 1)
+    dev += (n - np.bincount(pixel, minlength=P)[:, None]) * mean**2  # the zero-valued rays
+    var = np.divide(dev, n * (n - 1), out=np.zeros_like(dev), where=n > 1)
+    return mean, var
+
+
 def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs: set[str], rec=None,
                  oracle_variance: np.ndarray | None = None) -> Stage1:
     """The :class:`Stage1` view of stage-1 samples: only the fields in ``needs`` (cheap ones always)."""
@@ -55,7 +73,7 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
     P = cam.num_pixels
     s = samples
     value = s.rho_o * s.psi  # each sample's own estimate of its pixel's indirect radiance
-    mean, var, _ = pixel_moments(s.pixel, value, P)
+    mean, var = ray_moments(s.pixel, value, s.rays)
     f: dict = dict(sample_pixel=s.pixel, sample_value=value, mean=mean, var=var, mask=mask)
     if needs & {"normal", "albedo", "depth", "normal_var", "albedo_var", "depth_var"}:
         for name, v in (("normal", s.normal_o), ("albedo", s.rho_o)):
@@ -106,6 +124,9 @@ def run_stage1(
     progress: bool = False,
 ) -> Stage1Result:
     """Stage 1: M_1 samples per pixel (that needs indirect light) and, if needed, a reconstruction at N_1."""
+    if "oracle_variance" in needs and oracle_variance is None:
+        raise InputError(None, "sampler", "the oracle sampler needs a measured per-pixel variance map "
+                         "(oracle_variance, e.g. from a many-seed run); none was given")
     t0 = time.perf_counter()
     mask = indirect_mask(scene, tracer)
     counts = np.where(mask, m1, 0).astype(np.int64)
@@ -115,7 +136,8 @@ def run_stage1(
     rec = None
     if needs & RECONSTRUCTION_FIELDS:
         disks = Disks.build(samples, scene.epsilon)
-        rec = reconstruct(scene, tracer, disks, n1, seed, keep_matrices="matrices" in needs, progress=progress)
+        rec = reconstruct(scene, tracer, disks, n1, seed, keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC,
+                          progress=progress)
     st = build_stage1(scene, samples, mask, set(needs), rec, oracle_variance)
     t2 = time.perf_counter()
     return Stage1Result(samples, st, counts, mask, {"stage1_sampling_s": t1 - t0, "stage1_heuristic_s": t2 - t1})
@@ -157,7 +179,8 @@ def run_stage2(
         scores = sampler(st)  # checks that stage 1 has what the sampler needs
         first_scores = scores if first_scores is None else first_scores
         counts = allocate(scores, budget, cap=cap, floor=floor, mask=mask)
-        new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r, progress=progress)
+        new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r,
+                              psi_variance=stage1.samples.psi_var is not None, progress=progress)
         spent += new.rays.sum()
         final = new if final is None else final.pooled(new)
         if r + 1 < rounds:  # rescore on everything traced so far
@@ -165,7 +188,7 @@ def run_stage2(
             rec = None
             if needs & RECONSTRUCTION_FIELDS:
                 rec = reconstruct(scene, tracer, Disks.build(final, scene.epsilon), n1, seed,
-                                  keep_matrices="matrices" in needs)
+                                  keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC + 16 * (r + 1))
             st = build_stage1(scene, final, mask, needs, rec, stage1.stage1.oracle_variance)
     t1 = time.perf_counter()
     disks = Disks.build(final, scene.epsilon)
@@ -182,7 +205,8 @@ def run_stage2(
         "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": n2,
         "mbar2": mbar2, "pool": pool, "rounds": rounds, "width": cam.width, "height": cam.height,
         "samples_spent": int(spent), "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
-        "unsupported_rays": rec.unsupported_rays, "fallback_pixels": rec.fallback_pixels,
+        "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
+        "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
         **stage1.time_s, "stage2_sampling_s": t1 - t0, "final_render_s": t2 - t1,
         "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": final.nonfinite + rec.nonfinite,
     }

@@ -9,6 +9,7 @@ Bad input prints one line naming the file and the field, and exits with status 2
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 import warnings
@@ -31,6 +32,7 @@ def _int_at_least(low: int, what: str):
 
 
 _positive_int = _int_at_least(1, "positive")
+MAX_SAMPLES_PER_PIXEL = 1 << 16  # far beyond any useful rate; keeps sample ids and memory sane
 _seed = _int_at_least(0, "non-negative")
 
 
@@ -121,6 +123,8 @@ def _path_options(args) -> tuple[dict, str]:
 
 
 def _ilfr_options(args) -> tuple[dict, str]:
+    if args.mp >= MAX_SAMPLES_PER_PIXEL:
+        raise InputError("--mp", None, f"must be below {MAX_SAMPLES_PER_PIXEL}, got {args.mp}")
     opts = dict(mp=args.mp, n=args.n, rr_depth=args.rr_depth, recursive_passes=args.recursive_passes,
                 gather_rays=args.gather_rays, variance_maps=args.variance_maps)
     rf = f"_rf{args.recursive_passes}" if args.recursive_passes else ""
@@ -128,8 +132,8 @@ def _ilfr_options(args) -> tuple[dict, str]:
 
 
 def _adaptive_options(args) -> tuple[dict, str]:
-    if not args.mbar2 >= 0:
-        raise InputError("--mbar2", None, f"must be >= 0, got {args.mbar2}")
+    if not (math.isfinite(args.mbar2) and 0 <= args.mbar2 < MAX_SAMPLES_PER_PIXEL):
+        raise InputError("--mbar2", None, f"must be a finite number in [0, {MAX_SAMPLES_PER_PIXEL}), got {args.mbar2}")
     opts = dict(sampler=args.sampler, m1=args.m1, n1=args.n1, mbar2=args.mbar2, n2=args.n, pool=not args.no_pool,
                 rounds=args.rounds, recursive_passes=args.recursive_passes)
     return opts, f"{args.sampler}_m{args.m1}n{args.n1}_mbar{args.mbar2:g}_n{args.n}"

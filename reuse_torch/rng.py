@@ -26,6 +26,7 @@ PASS_GATHER = 3  # recursive filtering gather rays
 PASS_AAF = 4
 PASS_PHOTON = 5
 PASS_STAGE2 = 6  # adaptive stage 2 indirect samples (round r: PASS_STAGE2 + 16 r)
+PASS_HEURISTIC = 7  # adaptive stage-1 reconstruction (N_1 rays; round r: PASS_HEURISTIC + 16 r)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:

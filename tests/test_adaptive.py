@@ -132,3 +132,21 @@ def test_covariance_adaptive_beats_uniform_at_equal_samples():
     a = np.stack([render_adaptive(scene, "covariance", seed=k, m1=1, n1=16, mbar2=3, n2=256, tracer=tracer)
                   .layers["indirect"].numpy() for k in seeds])
     assert a.var(0, ddof=1).mean() < u.var(0, ddof=1).mean()
+
+
+def test_stage1_moments_count_rays_that_made_no_sample():
+    from reuse_torch.adaptive import ray_moments
+
+    pixel = np.array([0, 0, 1])
+    value = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0], [4.0, 4.0, 4.0]])
+    rays = np.array([4, 1, 0])  # pixel 0: 2 of its 4 rays escaped (zeros)
+    mean, var = ray_moments(pixel, value, rays)
+    x = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0], [0, 0, 0], [0, 0, 0]])
+    assert np.allclose(mean[0], x.mean(0)) and np.allclose(var[0], x.var(0, ddof=1) / 4)
+    assert np.allclose(mean[1], 4.0) and np.all(var[1] == 0) and np.all(mean[2] == 0)
+
+
+def test_covariance_var_sampler_runs_in_rounds(cornell32):
+    scene, tracer = cornell32
+    r = render_adaptive(scene, "covariance_var", seed=0, mbar2=2, n1=8, n2=8, rounds=2, tracer=tracer)
+    assert r.metadata["samples_used"] == int(r.layers["allocation"].sum())

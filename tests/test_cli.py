@@ -21,6 +21,12 @@ def test_render_path_writes_exr_and_png_with_metadata(tmp_path, capsys):
     assert (tmp_path / "cornell_box_path_4spp_s3.variance.png").exists()
 
 
+def test_adaptive_summary_is_printed(tmp_path, capsys):
+    assert main(["render", "cornell_box", "--method", "adaptive", "--mbar2", "1", "--n", "4", "--width", "8",
+                 "--height", "8", "--out", str(tmp_path)]) == 0
+    assert "unsupported rays" in capsys.readouterr().out
+
+
 def test_render_ilfr_and_adaptive(tmp_path):
     assert main(["render", "cornell_box", "--method", "ilfr", "--mp", "2", "--n", "8", "--width", "16", "--height", "16",
                  "--variance-maps", "--out", str(tmp_path), "--quiet"]) == 0
@@ -38,6 +44,10 @@ def test_render_ilfr_and_adaptive(tmp_path):
     (["render", "cornell_box", "--method", "nope"], "unknown method"),
     (["render", "cornell_box", "--method", "adaptive", "--sampler", "nope"], "unknown sampler"),
     (["render", "cornell_box", "--max-depth", "0"], "--max-depth"),
+    (["render", "cornell_box", "--method", "adaptive", "--mbar2", "inf"], "--mbar2"),
+    (["render", "cornell_box", "--method", "adaptive", "--mbar2", "1e12"], "--mbar2"),
+    (["render", "cornell_box", "--method", "adaptive", "--sampler", "oracle"], "oracle"),
+    (["render", "cornell_box", "--method", "ilfr", "--mp", "99999999"], "--mp"),
 ])
 def test_bad_input_is_one_line_naming_the_field(argv, needle, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path), "--quiet"]) == 2

@@ -206,3 +206,12 @@ def test_nonfinite_indirect_samples_are_zeroed_and_counted(cornell16, monkeypatc
     r = ilfr.render_ilfr(scene, mp=1, n=8, seed=0, tracer=tracer)
     assert r.metadata["nonfinite_samples"] == len(range(0, r.metadata["indirect_samples"], 5))
     assert all(torch.isfinite(v).all() for v in r.layers.values())
+
+
+def test_recursive_filtering_counts_gather_rays_that_leave_the_scene(cornell16):
+    """Open Cornell box: ~17 % of gather rays escape; dropping them instead of counting L~ = 0
+    brightened psi by ~8 %. Filtered and unfiltered indirect light must agree closely."""
+    scene, tracer = cornell16
+    plain = render_ilfr(scene, mp=16, n=32, seed=1, tracer=tracer).layers["indirect"].mean().item()
+    filt = render_ilfr(scene, mp=16, n=32, seed=1, tracer=tracer, recursive_passes=1).layers["indirect"].mean().item()
+    assert abs(filt / plain - 1) < 0.03, (filt, plain)

@@ -129,13 +129,15 @@ def sample_indirect(
 
     psi_k is the path-traced radiance leaving h_k toward o_k (NEE + MIS and
     Russian roulette from vertex ``rr_depth``), emission at h excluded (see the
-    module docstring). With ``psi_variance`` each psi_k is the mean of two
-    independent sub-paths a, b and Var[psi_k] = (a - b)^2 / 4.
+    module docstring). With ``psi_variance`` a second, independent sub-path b
+    is traced to estimate Var[psi_k] = (a - b)^2 / 2; psi_k stays a, so the
+    image does not depend on whether the variance was asked for (the second
+    sub-path costs time, not quality).
     """
     counts = np.asarray(counts, np.int64)
     P = scene.camera.num_pixels
-    if counts.shape != (P,) or (counts < 0).any():
-        raise ValueError(f"counts must be [P={P}] non-negative integers")
+    if counts.shape != (P,) or (counts < 0).any() or (counts >= SAMPLE_STRIDE).any():
+        raise ValueError(f"counts must be [P={P}] integers in [0, {SAMPLE_STRIDE})")
     key = rng.stream_key(seed, tag)
     key2 = rng.stream_key(seed, tag, 1)
     pixel_all = np.repeat(np.arange(P), counts)
@@ -168,8 +170,7 @@ def sample_indirect(
             b = L2.direct + L2.indirect
             ok = ok & zero_nonfinite(b, L2.direct)[0]
             bad = int((~ok).sum())
-            var = ((psi - b) ** 2 / 4).numpy()
-            psi, psi_d = (psi + b) / 2, (L.direct + L2.direct) / 2
+            var = ((psi - b) ** 2 / 2).numpy()  # E[(a - b)^2] = 2 Var[a]; psi stays a, as without the estimate
         nonfinite += bad
         if bad:  # a NaN/Inf sample becomes a black one (and is counted), never a NaN image
             psi, psi_d = torch.where(ok[:, None], psi, 0.0), torch.where(ok[:, None], psi_d, 0.0)
@@ -372,8 +373,9 @@ def recursive_filter(
 ) -> np.ndarray:
     """Filtered psi [M, 3] (ilfr.md, "Recursive filtering"): Jacobi updates
     psi_s <- direct_s + rho_s mean_{supported g} L~_g, with G gather rays per
-    disk cast from h_s + eps n_s through the same disk query. The disk
-    geometry (hence the reconstruction weights) is unchanged.
+    disk cast from h_s + eps n_s through the same disk query (a gather ray
+    that leaves the scene counts, with L~ = 0, as in :func:`reconstruct`). The
+    disk geometry (hence the reconstruction weights) is unchanged.
     """
     s = disks.samples
     M = s.num_samples
@@ -387,11 +389,15 @@ def recursive_filter(
     d = cosine_hemisphere(rng.uniform(key, gid, 0, 2), nrm)
     q = query_disks(disks.bvh, o.numpy(), d.numpy(), scene.epsilon)
     rows = np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr))
-    sup = q.supported.reshape(M, gather_rays)
+    # a gather ray that leaves the scene sees the black sky: supported, L~ = 0 (as in reconstruct)
+    escaped = ~tracer.intersect(o, d).mask.numpy()
+    keep = ~np.repeat(escaped, np.diff(q.ray_ptr))
+    rows, idx, wgt = rows[keep], q.disk_idx[keep], q.weight[keep]
+    sup = (q.supported | escaped).reshape(M, gather_rays)
     n_sup = sup.sum(1)[:, None]
     psi = s.psi.copy()
     for _ in range(passes):
-        contrib = q.weight[:, None] * psi[q.disk_idx]  # L~_g = sum_k u_{g,k} psi_k; unsupported rows are empty
+        contrib = wgt[:, None] * psi[idx]  # L~_g = sum_k u_{g,k} psi_k; unsupported and escaped rows are empty
         lt = np.stack([np.bincount(rows, contrib[:, c], minlength=len(gid)) for c in range(3)], 1)
         mean = (lt.reshape(M, gather_rays, 3) * sup[:, :, None]).sum(1) / np.maximum(n_sup, 1)
         psi = np.where(n_sup > 0, s.psi_direct + s.rho_h * mean, psi)  # Jacobi: all from the old psi
