@@ -86,9 +86,13 @@ def fig5(pts) -> list[str]:
     for s in ("covariance", "geometric", "contrast", "entropy", "sure"):
         names[s] = find(pts, method="adaptive", sampler=s)
     order = sorted(names, key=lambda k: names[k]["rmse"])
-    held = names["covariance"]["rmse"] < names["uniform"]["rmse"]
-    return [" < ".join(f"{k} {names[k]['rmse']:.4f}" for k in order) + " (paper: covariance < geometric < contrast < entropy < SURE = uniform)",
-            ("held" if order[0] == "covariance" else "partly held: covariance beats uniform") if held else "not held"]
+    cov, uni = names["covariance"], names["uniform"]
+    gap = (uni["rmse"] - cov["rmse"]) / math.hypot(cov["rmse_se"], uni["rmse_se"])  # in standard errors
+    text = " < ".join(f"{k} {names[k]['rmse']:.4f}" for k in order)
+    text += f" (paper: covariance < geometric < contrast < entropy < SURE = uniform); covariance vs uniform: {gap:+.1f} s.e."
+    if gap < 2:
+        return [text, "not resolved (within 2 standard errors)" if gap > -2 else "not held"]
+    return [text, "held" if order[0] == "covariance" else "partly held: covariance beats uniform"]
 
 
 def fig6(pts) -> list[str]:
