@@ -1,6 +1,8 @@
-"""Sampling routines (pbrt-v4 chapter A.5 and section 12.6), vectorised over rays.
+"""Sampling routines in torch (pbrt-v4 chapter A.5), vectorised over rays.
 
-All inputs and outputs are float64 torch tensors; ``u`` are uniform numbers in [0, 1).
+The path tracer's per-vertex sampling is fused in numba (:mod:`reuse_torch.shading`);
+these serve the ILFR passes. Inputs and outputs are float64 torch tensors;
+``u`` are uniform numbers in [0, 1).
 """
 
 from __future__ import annotations
@@ -8,15 +10,6 @@ from __future__ import annotations
 import math
 
 import torch
-
-
-def dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """[R] row-wise dot product of [R, 3] tensors."""
-    return torch.einsum("ij,ij->i", a, b)
-
-
-def normalize(v: torch.Tensor) -> torch.Tensor:
-    return v / torch.linalg.norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
 
 
 def orthonormal_basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -51,22 +44,3 @@ def cosine_hemisphere(u: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     return to_world(local, n)
 
 
-def cosine_hemisphere_pdf(cos_theta: torch.Tensor) -> torch.Tensor:
-    return cos_theta.clamp_min(0.0) / math.pi
-
-
-def uniform_triangle(u: torch.Tensor) -> torch.Tensor:
-    """Uniform barycentrics (b1, b2) on a triangle: [R, 2] (pbrt-v4 eq. A.12, sqrt mapping)."""
-    su = torch.sqrt(u[:, 0])
-    return torch.stack([u[:, 1] * su, 1.0 - su], dim=1)
-
-
-def sample_discrete(cdf: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """Index i with probability cdf[i] - cdf[i-1]: [R] int64 (inverse cdf by binary search)."""
-    return torch.searchsorted(cdf, u.contiguous(), right=True).clamp_max(len(cdf) - 1)
-
-
-def power_heuristic(pdf_a: torch.Tensor, pdf_b: torch.Tensor) -> torch.Tensor:
-    """Veach's power heuristic (beta = 2) weight of strategy a: f_a^2 / (f_a^2 + f_b^2)."""
-    a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
-    return torch.where(a2 > 0, a2 / (a2 + b2).clamp_min(1e-300), torch.zeros_like(a2))
