@@ -266,6 +266,38 @@ class _FallbackRows:
         return ptr, idx.astype(np.int64), self.samples.rho_o[idx], self.samples.rays[p0:p1]
 
 
+@dataclass
+class SceneDiskQuery:
+    """Disk-query weights of R rays in CSR form, with rays that leave the scene resolved first."""
+
+    ray_ptr: np.ndarray  # [R + 1]
+    disk_idx: np.ndarray  # [nnz]
+    weight: np.ndarray  # [nnz]
+    supported: np.ndarray  # [R] bool
+    disk_hits: int
+
+
+def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float) -> SceneDiskQuery:
+    """The disk query (ilfr.md steps 1-6) of rays o, d [R, 3] that stay in the scene.
+
+    A ray that leaves the scene (one Embree query tells) sees the black sky:
+    it is supported with L~ = 0 and needs no disk query. Pass 1 makes no
+    disks for escaped rays, so without this test open scenes come out too bright.
+    """
+    R = len(o)
+    inside = tracer.intersect(o, d).mask.numpy()
+    supported, counts = ~inside, np.zeros(R, np.int64)
+    disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
+    rows = np.flatnonzero(inside)
+    if len(rows) and disks.samples.num_samples > 0:
+        q = query_disks(disks.bvh, o.numpy()[rows], d.numpy()[rows], eps)
+        counts[rows], supported[rows] = np.diff(q.ray_ptr), q.supported
+        disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
+    ray_ptr = np.zeros(R + 1, np.int64)
+    np.cumsum(counts, out=ray_ptr[1:])
+    return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
+
+
 def reconstruct(
     scene: Scene,
     tracer: Tracer,
@@ -282,11 +314,9 @@ def reconstruct(
     """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (ilfr.md, "Pass 2").
 
     Direct light at the primary hit x by NEE (and emission seen at x); one
-    cosine-weighted ray from x against the disks. A camera ray that sees no
-    surface (or a black one), and a reconstruction ray that leaves the scene
-    (one Embree query tells), are supported with value 0: pass 1 makes no
-    disks for escaped rays, so without this test open scenes would be biased
-    upward. A ray the disks do not support is left out of N_s; a pixel with
+    cosine-weighted ray from x against the disks (:func:`query_in_scene`). A
+    camera ray that sees no surface (or a black one) is supported with
+    value 0, as is a reconstruction ray that leaves the scene. A ray the disks do not support is left out of N_s; a pixel with
     no supported ray falls back to its own pass-1 estimate.
 
     Each chunk's matrices are reduced at once to the per-pixel terms for
@@ -332,17 +362,11 @@ def reconstruct(
         disk_idx, weight = np.zeros(0, np.int64), np.zeros(0)
         if len(idx_v):
             d = cosine_hemisphere(rng.uniform(key, sid[idx_v], 8, 2), nx[idx_v])
-            o = tracer.offset_origin(x[idx_v], nx[idx_v])
-            # a ray that leaves the scene sees the black sky: supported, L~ = 0 (no disks out there)
-            inside = tracer.intersect(o, d).mask
-            supported[idx_v[~inside].numpy()] = True
-            idx_v, o, d = idx_v[inside], o[inside], d[inside]
-        if len(idx_v) and M > 0:
-            q = query_disks(disks.bvh, o.numpy(), d.numpy(), eps)
-            counts[idx_v.numpy()] = np.diff(q.ray_ptr)
-            supported[idx_v.numpy()] = q.supported
+            q = query_in_scene(tracer, disks, tracer.offset_origin(x[idx_v], nx[idx_v]), d, eps)
+            rows = idx_v.numpy()
+            counts[rows], supported[rows] = np.diff(q.ray_ptr), q.supported
             disk_idx, weight = q.disk_idx, q.weight
-            hits_total += q.total_hits
+            hits_total += q.disk_hits
         unsupported += int((~supported).sum())
         fallback[pixels] = ~supported.reshape(len(pixels), n).any(1)
         ray_ptr = np.zeros(R + 1, np.int64)
@@ -387,13 +411,9 @@ def recursive_filter(
     nrm = torch.from_numpy(s.normal)[src]
     o = torch.from_numpy(s.centre)[src] + scene.epsilon * nrm
     d = cosine_hemisphere(rng.uniform(key, gid, 0, 2), nrm)
-    q = query_disks(disks.bvh, o.numpy(), d.numpy(), scene.epsilon)
-    rows = np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr))
-    # a gather ray that leaves the scene sees the black sky: supported, L~ = 0 (as in reconstruct)
-    escaped = ~tracer.intersect(o, d).mask.numpy()
-    keep = ~np.repeat(escaped, np.diff(q.ray_ptr))
-    rows, idx, wgt = rows[keep], q.disk_idx[keep], q.weight[keep]
-    sup = (q.supported | escaped).reshape(M, gather_rays)
+    q = query_in_scene(tracer, disks, o, d, scene.epsilon)
+    rows, idx, wgt = np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr)), q.disk_idx, q.weight
+    sup = q.supported.reshape(M, gather_rays)
     n_sup = sup.sum(1)[:, None]
     psi = s.psi.copy()
     for _ in range(passes):
