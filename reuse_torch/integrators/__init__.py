@@ -1,31 +1,22 @@
-"""Integrators (rendering methods), looked up by name.
+"""Rendering methods (integrators), one module each, registered by name.
 
-Each entry maps a method name to a function ``render(scene, *, seed, progress, **options) -> Render``.
+``get_method("ilfr")`` returns the method; ``METHODS`` lists them all, including
+plugins (:mod:`reuse_torch.integrators.base` explains how to write one).
+
+- ``path`` (:mod:`.path`): the path-traced reference;
+- ``ilfr`` (:mod:`.ilfr`): indirect light field reconstruction, uniform M_p;
+- ``adaptive`` (:mod:`.adaptive`): two-stage adaptive ILFR driven by a sampler.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from ..film import Render
+from .adaptive import Adaptive, AdaptiveParams, render_adaptive
+from .base import METHODS, Method, get_method, method_names, register_method
+from .ilfr import Ilfr, IlfrParams, render_ilfr
+from .path import PathParams, PathTracer, render_path
 
-from .ilfr import render_ilfr
-from .path import Render, render_path
-
-METHODS: dict[str, Callable[..., Render]] = {"path": render_path, "ilfr": render_ilfr}
-
-
-def register_method(name: str):
-    def deco(fn):
-        METHODS[name] = fn
-        return fn
-    return deco
-
-
-def _render_adaptive(*args, **kwargs) -> Render:
-    from ..adaptive import render_adaptive  # the samplers import the integrators: resolve late
-
-    return render_adaptive(*args, **kwargs)
-
-
-METHODS["adaptive"] = _render_adaptive
-
-__all__ = ["METHODS", "Render", "register_method", "render_ilfr", "render_path"]
+__all__ = [
+    "METHODS", "Adaptive", "AdaptiveParams", "Ilfr", "IlfrParams", "Method", "PathParams", "PathTracer", "Render",
+    "get_method", "method_names", "register_method", "render_adaptive", "render_ilfr", "render_path",
+]

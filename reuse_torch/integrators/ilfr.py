@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Annotated, Optional
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from pydantic import Field
 
 from .. import rng
 from ..reuse.disk_query import build_disk_bvh, query_disks
@@ -38,7 +39,11 @@ from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
-from .path import Render, image_layers, path_radiance, sum_samples, zero_nonfinite
+from ..film import Render, image_layers, sum_samples, zero_nonfinite
+from ..params import Count, NonNegative, Parameters
+from ..progress import NO_PROGRESS, Progress, as_progress
+from .base import Method, register_method
+from .path import path_radiance
 
 SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 16 M per pixel
 
@@ -122,7 +127,7 @@ def sample_indirect(
     tag: int = rng.PASS_INDIRECT,
     rr_depth: int = 5,
     psi_variance: bool = False,
-    progress: bool = False,
+    progress: Progress = NO_PROGRESS,
     samples_per_chunk: int = 1 << 17,
 ) -> IndirectSamples:
     """Pass 1: ``counts[p]`` indirect light samples from pixel p (ilfr.md, "Pass 1").
@@ -144,8 +149,9 @@ def sample_indirect(
     j_all = np.arange(len(pixel_all)) - np.repeat(np.cumsum(counts) - counts, counts)
     parts, escaped, missed, nonfinite = [], 0, 0, 0
     starts = range(0, len(pixel_all), samples_per_chunk)
-    for s0 in tqdm(starts, desc="ILFR pass 1", disable=not progress, unit="chunk"):
+    for s0 in starts:
         pix = torch.from_numpy(pixel_all[s0 : s0 + samples_per_chunk])
+        progress.update(len(pix))
         sid = pix * SAMPLE_STRIDE + torch.from_numpy(j_all[s0 : s0 + samples_per_chunk])
         o_cam, d_cam = scene.camera.generate_rays(pix, rng.uniform(key, sid, 0, 2))
         prim = tracer.intersect(o_cam, d_cam)
@@ -308,7 +314,7 @@ def reconstruct(
     psi_var: np.ndarray | None = None,
     keep_matrices: bool = False,
     tag: int = rng.PASS_RECONSTRUCT,
-    progress: bool = False,
+    progress: Progress = NO_PROGRESS,
     rays_per_chunk: int = 1 << 17,
 ) -> Reconstruction:
     """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (ilfr.md, "Pass 2").
@@ -338,7 +344,6 @@ def reconstruct(
     unsupported = hits_total = nonfinite = 0
     step = max(1, rays_per_chunk // n)
     chunks = range(0, P, step)
-    bar = tqdm(total=P * n, desc=f"ILFR pass 2 (N={n})", disable=not progress, unit="ray", unit_scale=True)
     M = disks.samples.num_samples
     fallback_rows = _FallbackRows(disks.samples)
     for p0 in chunks:
@@ -379,8 +384,7 @@ def reconstruct(
         n_support[pixels] = mats.n_support
         if keep_matrices:
             parts.append(mats)
-        bar.update(R)
-    bar.close()
+        progress.update(R)
     mats = ReuseMatrices.concat(parts, M) if keep_matrices else None
     return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
                           time.perf_counter() - t0, fallback, nonfinite)
@@ -425,58 +429,106 @@ def recursive_filter(
 
 
 # --------------------------------------------------------------------------- the method
-def render_ilfr(
-    scene: Scene,
-    mp: int = 1,
-    n: int = 512,
-    seed: int = 0,
-    rr_depth: int = 5,
-    recursive_passes: int = 0,
-    gather_rays: int = 16,
-    variance_maps: bool = False,
-    r_max_factor: float | None = None,
-    tracer: Tracer | None = None,
-    progress: bool = False,
-    counts: np.ndarray | None = None,
-) -> Render:
-    """ILFR image with uniform M_p = ``mp`` (or explicit per-pixel ``counts``) and N = ``n``.
+class IlfrParams(Parameters):
+    """Parameters of uniform ILFR (README, Method M6)."""
 
-    Layers: image, direct, indirect, heuristic (H_p), support (N_s / N), and
-    with ``variance_maps`` also V, C (the terms of eq. 3, divided by N_s^2)
-    and predicted_variance = (V + C) / N_s^2, with s_k^2 from
-    :func:`sample_variance`.
-    """
-    tracer = tracer or Tracer(scene)
-    cam = scene.camera
-    t0 = time.perf_counter()
-    needs = indirect_mask(scene, tracer)
-    if counts is None:
-        counts = np.where(needs, mp, 0)
-    samples = sample_indirect(scene, tracer, counts, seed, rr_depth=rr_depth, psi_variance=variance_maps, progress=progress)
-    t1 = time.perf_counter()
-    median_r = None
-    disks = Disks.build(samples, scene.epsilon)
-    if r_max_factor is not None and samples.num_samples:
-        median_r = float(np.median(disks.radii))
-        disks = Disks.build(samples, scene.epsilon, r_max=r_max_factor * median_r)
-    t2 = time.perf_counter()
-    psi = recursive_filter(scene, tracer, disks, seed, gather_rays, recursive_passes) if recursive_passes else samples.psi
-    s2 = sample_variance(samples) if variance_maps else None
-    rec = reconstruct(scene, tracer, disks, n, seed, psi=psi, psi_var=s2, progress=progress)
-    t3 = time.perf_counter()
-    layers = image_layers(cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
-                          heuristic=rec.terms.heuristic, support=rec.supported_fraction(n))
-    if variance_maps:
-        ns2 = np.maximum(rec.n_support, 1)[:, None] ** 2
-        layers.update(image_layers(cam, V=rec.terms.V / ns2, C=rec.terms.C / ns2,
-                                   predicted_variance=rec.terms.predicted_variance(rec.n_support)))
-    meta = {
-        "method": "ilfr", "scene": scene.name, "seed": seed, "mp": mp, "n": n, "width": cam.width, "height": cam.height,
-        "indirect_samples": samples.num_samples, "pass1_rays": int(samples.rays.sum()), "escaped": samples.escaped,
-        "pixels_without_indirect": int((~needs).sum()), "recursive_passes": recursive_passes,
-        "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
-        "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
-        "time_pass1_s": t1 - t0, "time_radii_s": t2 - t1, "time_pass2_s": rec.time_s,
-        "time_s": t3 - t0, "nonfinite_samples": samples.nonfinite + rec.nonfinite, "r_max": median_r and r_max_factor * median_r,
-    }
-    return Render(layers, meta)
+    mp: Count = Field(1, description="M_p, indirect light samples (disks) per pixel")
+    n: Count = Field(512, description="N, reconstruction rays per pixel")
+    rr_depth: Count = Field(5, description="first vertex of Russian roulette in the pass-1 sub-paths")
+    recursive_passes: NonNegative = Field(0, description="recursive filtering passes over the disks, 0: off")
+    gather_rays: Count = Field(16, description="gather rays per disk for recursive filtering")
+    variance_maps: bool = Field(False, description="also write V, C (eq. 3 terms) and the predicted variance")
+    r_max_factor: Optional[Annotated[float, Field(gt=0.0)]] = Field(
+        None, description="clamp disk radii at this multiple of their median (an ablation), null: no clamp")
+
+
+def ilfr_summary_lines(metadata: dict) -> list[str]:
+    """The reuse counters of an ILFR render, for the CLI summary."""
+    m = metadata
+    return [f"indirect samples {m['indirect_samples']}, unsupported rays {m['unsupported_rays']} of "
+            f"{m['reconstruction_rays']}, fallback pixels {m['fallback_pixels']}, "
+            f"disk hits per ray {m['disk_hits_per_ray']:.1f}"]
+
+
+@register_method
+class Ilfr(Method):
+    """Indirect light field reconstruction with uniform M_p samples per pixel."""
+
+    name = "ilfr"
+    summary = "indirect light field reconstruction (Lehtinen et al. 2012): disks reused by N rays per pixel"
+    Params = IlfrParams
+    rate_keys = ("mp", "n")
+    preview = {"mp": 1, "n": 2, "gather_rays": 2}
+
+    def render(self, scene: Scene, tracer: Tracer, seed: int, params: IlfrParams,
+               progress: Progress = NO_PROGRESS, counts: np.ndarray | None = None) -> Render:
+        """ILFR image with uniform M_p (or explicit per-pixel ``counts`` [P]) and N rays per pixel.
+
+        Layers: image, direct, indirect, heuristic (H_p), support (N_s / N), and
+        with ``variance_maps`` also V, C (the terms of eq. 3, divided by N_s^2)
+        and predicted_variance = (V + C) / N_s^2, with s_k^2 from
+        :func:`sample_variance`.
+        """
+        p = params
+        cam = scene.camera
+        t0 = time.perf_counter()
+        needs = indirect_mask(scene, tracer)
+        if counts is None:
+            counts = np.where(needs, p.mp, 0)
+        M, P = int(np.sum(counts)), cam.num_pixels
+        progress.plan(("pass 1", M, 4.0), ("radii", M, 2.0), ("recursive filtering", M * p.gather_rays * p.recursive_passes),
+                      ("reconstruction", P * p.n))
+        progress.stage("pass 1")
+        samples = sample_indirect(scene, tracer, counts, seed, rr_depth=p.rr_depth, psi_variance=p.variance_maps,
+                                  progress=progress)
+        t1 = time.perf_counter()
+        progress.stage("radii")
+        median_r = None
+        disks = Disks.build(samples, scene.epsilon)
+        if p.r_max_factor is not None and samples.num_samples:
+            median_r = float(np.median(disks.radii))
+            disks = Disks.build(samples, scene.epsilon, r_max=p.r_max_factor * median_r)
+        progress.update(M)
+        t2 = time.perf_counter()
+        progress.stage("recursive filtering")
+        psi = (recursive_filter(scene, tracer, disks, seed, p.gather_rays, p.recursive_passes)
+               if p.recursive_passes else samples.psi)
+        progress.update(M * p.gather_rays * p.recursive_passes)
+        s2 = sample_variance(samples) if p.variance_maps else None
+        progress.stage("reconstruction")
+        rec = reconstruct(scene, tracer, disks, p.n, seed, psi=psi, psi_var=s2, progress=progress)
+        t3 = time.perf_counter()
+        layers = image_layers(cam, image=rec.direct + rec.terms.indirect, direct=rec.direct,
+                              indirect=rec.terms.indirect, heuristic=rec.terms.heuristic,
+                              support=rec.supported_fraction(p.n))
+        if p.variance_maps:
+            ns2 = np.maximum(rec.n_support, 1)[:, None] ** 2
+            layers.update(image_layers(cam, V=rec.terms.V / ns2, C=rec.terms.C / ns2,
+                                       predicted_variance=rec.terms.predicted_variance(rec.n_support)))
+        meta = {
+            "method": "ilfr", "scene": scene.name, "seed": seed, "mp": p.mp, "n": p.n, "width": cam.width,
+            "height": cam.height, "indirect_samples": samples.num_samples, "pass1_rays": int(samples.rays.sum()),
+            "samples_spent": int(samples.rays.sum()), "escaped": samples.escaped,
+            "pixels_without_indirect": int((~needs).sum()), "recursive_passes": p.recursive_passes,
+            "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
+            "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
+            "time_pass1_s": t1 - t0, "time_radii_s": t2 - t1, "time_pass2_s": rec.time_s,
+            "time_s": t3 - t0, "nonfinite_samples": samples.nonfinite + rec.nonfinite,
+            "r_max": median_r and p.r_max_factor * median_r,
+        }
+        return Render(layers, meta)
+
+    def stem(self, params: IlfrParams) -> str:
+        rf = f"_rf{params.recursive_passes}" if params.recursive_passes else ""
+        return f"mp{params.mp}_n{params.n}{rf}"
+
+    def summary_lines(self, render: Render) -> list[str]:
+        return ilfr_summary_lines(render.metadata)
+
+
+def render_ilfr(scene: Scene, seed: int = 0, *, tracer: Tracer | None = None, progress: Progress | bool = False,
+                counts: np.ndarray | None = None, **params) -> Render:
+    """:class:`Ilfr` as a function: ``render_ilfr(scene, seed=0, mp=4, n=64)``; keywords are :class:`IlfrParams`."""
+    method = Ilfr()
+    return method.render(scene, tracer or Tracer(scene), seed, method.params(params),
+                         as_progress(progress, "ilfr"), counts=counts)

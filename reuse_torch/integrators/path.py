@@ -4,7 +4,8 @@ Unidirectional path tracing of Lambertian scenes with next-event estimation
 of area lights, combined with cosine BSDF sampling by multiple importance
 sampling (Veach 1997, ch. 9, power heuristic), and Russian roulette
 (pbrt-v4 section 13.1.1). Wavefront style: every bounce is one batch of
-Embree queries and a few torch operations over all live paths.
+Embree queries around one fused numba shading kernel
+(:func:`reuse_torch.shading.shade_vertices`) over all live paths.
 
 Radiance is split by the number of scattering events, so the reuse methods
 can take the part they do not reuse from the same code:
@@ -18,17 +19,23 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-
-import torch
-from tqdm import tqdm
+from typing import Literal, get_args
 
 import numpy as np
+import torch
+from pydantic import Field, field_validator
 
 from .. import rng, shading
+from ..film import PixelAccumulator, Render, pixel_chunks, zero_nonfinite
+from ..params import Count, Depth, Parameters
+from ..progress import NO_PROGRESS, Progress, as_progress
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
+from .base import Method, register_method
 
-ESTIMATORS = ("mis", "bsdf", "light")
+#: direct-light estimators: NEE + BSDF sampling (power heuristic), NEE only, BSDF sampling only
+Estimator = Literal["mis", "bsdf", "light"]
+ESTIMATORS: tuple[str, ...] = get_args(Estimator)
 DIMS_PER_BOUNCE = 6  # NEE: 3, BSDF direction: 2, Russian roulette: 1
 MAX_BOUNCES = 1024  # safety cap for max_depth = -1 (RR ends paths long before)
 
@@ -125,122 +132,88 @@ def _shading_tables(scene: Scene) -> tuple:
     return scene._cached("shading_tables", build)
 
 
-@dataclass
-class Render:
-    """A rendered result: named layers [H, W, 3] float64 plus metadata."""
+class PathParams(Parameters):
+    """Parameters of the path tracer (README, Method M10)."""
 
-    layers: dict[str, torch.Tensor]
-    metadata: dict
+    spp: Count = Field(64, description="samples (camera paths) per pixel, jittered, box filter")
+    max_depth: Depth = Field(-1, description="longest path in segments counting the camera ray, -1: unbounded "
+                                             "(Mitsuba's convention)")
+    rr_depth: Count = Field(5, description="first path vertex at which Russian roulette may end a path")
+    estimator: Estimator = Field(
+        "mis", description="direct light: NEE + BSDF sampling with the power heuristic (mis), NEE only (light) "
+                           "or BSDF sampling only (bsdf)")
 
-    @property
-    def image(self) -> torch.Tensor:
-        return self.layers["image"]
+    @field_validator("max_depth")
+    @classmethod
+    def _depth(cls, v: int) -> int:
+        if v == 0:
+            raise ValueError("must be -1 (unbounded) or >= 1, got 0")
+        return v
 
 
-def image_layers(camera, **per_pixel: np.ndarray) -> dict[str, torch.Tensor]:
-    """Named layers [H, W, ...] float64 from per-pixel arrays [P, ...] (row-major pixels)."""
-    return {k: torch.from_numpy(np.ascontiguousarray(v, np.float64)).reshape(camera.height, camera.width, *np.shape(v)[1:])
-            for k, v in per_pixel.items()}
+@register_method
+class PathTracer(Method):
+    """Unidirectional path tracing with NEE + MIS: the reference every reuse method is judged against."""
+
+    name = "path"
+    summary = "path tracing with NEE + BSDF sampling (power-heuristic MIS) and Russian roulette: the reference"
+    Params = PathParams
+    rate_keys = ("spp",)
+    preview = {"spp": 1}
+
+    def render(self, scene: Scene, tracer: Tracer, seed: int, params: PathParams,
+               progress: Progress = NO_PROGRESS, rays_per_chunk: int = 1 << 17) -> Render:
+        """Path-traced image of ``scene`` at ``params.spp`` jittered samples per pixel (box filter).
+
+        Layers: ``image`` (all light), ``direct`` (emitted + scattered once),
+        ``indirect`` (scattered twice or more), ``variance`` (per-pixel variance
+        of the image estimate, i.e. sample variance / spp). Metadata counts the
+        non-finite samples that were zeroed.
+        """
+        spp = params.spp
+        cam = scene.camera
+        P = cam.num_pixels
+        key = rng.stream_key(seed, rng.PASS_CAMERA)
+        acc = PixelAccumulator(P, ("image", "direct", "indirect"))
+        nonfinite = 0
+        t0 = time.perf_counter()
+        progress.plan(("path tracing", P * spp)).stage("path tracing")
+        for pixels in pixel_chunks(P, spp, rays_per_chunk):
+            progress.update(len(pixels) * spp)
+            pix = pixels.repeat_interleave(spp)
+            sample = pix * spp + torch.arange(spp, dtype=torch.int64).repeat(len(pixels))
+            jitter = rng.uniform(key, sample, 0, 2)
+            o, d = cam.generate_rays(pix, jitter)
+            L = path_radiance(scene, tracer, o, d, key, sample, dim0=2, max_depth=params.max_depth,
+                              rr_depth=params.rr_depth, estimator=params.estimator)
+            ok, bad = zero_nonfinite(L.emitted, L.direct, L.indirect)
+            nonfinite += bad
+            direct = torch.where(ok[:, None], L.emitted + L.direct, 0.0)
+            indirect = torch.where(ok[:, None], L.indirect, 0.0)
+            acc.add(pixels, {"image": direct + indirect, "direct": direct, "indirect": indirect}, spp, squared_of="image")
+        elapsed = time.perf_counter() - t0
+        shape = (cam.height, cam.width, 3)
+        layers = {k: (v / spp).reshape(shape) for k, v in acc.sum.items()}
+        mean = acc.sum["image"] / spp
+        var = (acc.sum_sq / spp - mean**2).clamp_min(0) * (spp / max(spp - 1, 1)) / spp
+        layers["variance"] = var.reshape(shape)
+        meta = {
+            "method": "path", "scene": scene.name, "spp": spp, "seed": seed, "max_depth": params.max_depth,
+            "rr_depth": params.rr_depth, "estimator": params.estimator, "width": cam.width, "height": cam.height,
+            "time_s": elapsed, "nonfinite_samples": nonfinite, "samples_spent": P * spp,
+        }
+        return Render(layers, meta)
+
+    def stem(self, params: PathParams) -> str:
+        return f"{params.spp}spp"
 
 
-def zero_nonfinite(*values: torch.Tensor) -> tuple[torch.Tensor, int]:
-    """[R] bool mask of samples whose values are all finite, and the count of the others.
+def render_path(scene: Scene, spp: int | None = None, seed: int = 0, *, tracer: Tracer | None = None,
+                progress: Progress | bool = False, rays_per_chunk: int = 1 << 17, **params) -> Render:
+    """:class:`PathTracer` as a function: ``render_path(scene, 256, seed=0, max_depth=3)``.
 
-    Callers zero the non-finite samples (rather than let one NaN poison a pixel) and report the count.
+    ``spp`` and the keywords are :class:`PathParams` fields (validated; defaults from there).
     """
-    ok = torch.ones(len(values[0]), dtype=torch.bool)
-    for v in values:
-        ok &= torch.isfinite(v).all(dim=-1)
-    return ok, int((~ok).sum())
-
-
-class PixelAccumulator:
-    """Per-pixel float64 sums of samples, in an order that does not depend on chunking.
-
-    Samples of one pixel always arrive in one chunk as a [pixels, spp, C]
-    block and are summed sequentially over spp, so the result is bitwise
-    independent of the chunk size.
-    """
-
-    def __init__(self, num_pixels: int, names: tuple[str, ...]):
-        self.sum = {k: torch.zeros(num_pixels, 3, dtype=torch.float64) for k in names}
-        self.sum_sq = torch.zeros(num_pixels, 3, dtype=torch.float64)
-
-    def add(self, pixels: torch.Tensor, values: dict[str, torch.Tensor], spp: int, squared_of: str) -> None:
-        for k, v in values.items():
-            self.sum[k][pixels] = sum_samples(v.reshape(len(pixels), spp, 3))
-        self.sum_sq[pixels] = sum_samples(values[squared_of].reshape(len(pixels), spp, 3) ** 2)
-
-
-def sum_samples(block: torch.Tensor) -> torch.Tensor:
-    """[P, C] float64 sums over the sample axis of block [P, S, C], sequential in s.
-
-    The order of additions is fixed per pixel, so the sums do not depend on how
-    many pixels a chunk holds (a library reduction may change its order with the shape).
-    """
-    acc = torch.zeros(block.shape[0], block.shape[2], dtype=torch.float64)
-    for s in range(block.shape[1]):
-        acc += block[:, s]
-    return acc
-
-
-def pixel_chunks(num_pixels: int, spp: int, rays_per_chunk: int):
-    """Consecutive pixel ranges whose spp samples make about ``rays_per_chunk`` rays."""
-    step = max(1, rays_per_chunk // max(spp, 1))
-    for start in range(0, num_pixels, step):
-        yield torch.arange(start, min(num_pixels, start + step), dtype=torch.int64)
-
-
-def render_path(
-    scene: Scene,
-    spp: int,
-    seed: int = 0,
-    max_depth: int = -1,
-    rr_depth: int = 5,
-    estimator: str = "mis",
-    tracer: Tracer | None = None,
-    progress: bool = False,
-    rays_per_chunk: int = 1 << 17,
-) -> Render:
-    """Path-traced image of ``scene`` at ``spp`` jittered samples per pixel (box filter).
-
-    Layers: ``image`` (all light), ``direct`` (emitted + scattered once),
-    ``indirect`` (scattered twice or more), ``variance`` (per-pixel variance
-    of the image estimate, i.e. sample variance / spp). Metadata counts the
-    non-finite samples that were zeroed.
-    """
-    if spp < 1:
-        raise ValueError(f"spp must be >= 1, got {spp}")
-    tracer = tracer or Tracer(scene)
-    cam = scene.camera
-    P = cam.num_pixels
-    key = rng.stream_key(seed, rng.PASS_CAMERA)
-    acc = PixelAccumulator(P, ("image", "direct", "indirect"))
-    nonfinite = 0
-    t0 = time.perf_counter()
-    bar = tqdm(total=P * spp, desc=f"path {cam.width}x{cam.height} @ {spp} spp", disable=not progress, unit="path", unit_scale=True)
-    for pixels in pixel_chunks(P, spp, rays_per_chunk):
-        bar.update(len(pixels) * spp)
-        pix = pixels.repeat_interleave(spp)
-        sample = pix * spp + torch.arange(spp, dtype=torch.int64).repeat(len(pixels))
-        jitter = rng.uniform(key, sample, 0, 2)
-        o, d = cam.generate_rays(pix, jitter)
-        L = path_radiance(scene, tracer, o, d, key, sample, dim0=2, max_depth=max_depth, rr_depth=rr_depth, estimator=estimator)
-        ok, bad = zero_nonfinite(L.emitted, L.direct, L.indirect)
-        nonfinite += bad
-        direct = torch.where(ok[:, None], L.emitted + L.direct, 0.0)
-        indirect = torch.where(ok[:, None], L.indirect, 0.0)
-        acc.add(pixels, {"image": direct + indirect, "direct": direct, "indirect": indirect}, spp, squared_of="image")
-    bar.close()
-    elapsed = time.perf_counter() - t0
-    shape = (cam.height, cam.width, 3)
-    layers = {k: (v / spp).reshape(shape) for k, v in acc.sum.items()}
-    mean = acc.sum["image"] / spp
-    var = (acc.sum_sq / spp - mean**2).clamp_min(0) * (spp / max(spp - 1, 1)) / spp
-    layers["variance"] = var.reshape(shape)
-    meta = {
-        "method": "path", "scene": scene.name, "spp": spp, "seed": seed, "max_depth": max_depth,
-        "rr_depth": rr_depth, "estimator": estimator, "width": cam.width, "height": cam.height,
-        "time_s": elapsed, "nonfinite_samples": nonfinite,
-    }
-    return Render(layers, meta)
+    method = PathTracer()
+    p = method.params(params, **({} if spp is None else {"spp": spp}))
+    return method.render(scene, tracer or Tracer(scene), seed, p, as_progress(progress, "path"), rays_per_chunk)

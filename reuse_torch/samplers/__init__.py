@@ -8,17 +8,20 @@ config spec ``{type: name, **params}``::
     counts = sampler.counts(stage1, budget)     # = allocate(sampler(stage1), budget, mask=stage1.mask)
 
 A new sampler is one module with a :class:`Sampler` subclass decorated by
-``@register_sampler`` (from here or from outside the package).
+``@register_sampler`` (inside the package: plus one import line here; outside:
+a plugin file or an entry point, see :mod:`reuse_torch.registry`).
 """
 
 from __future__ import annotations
 
 from .allocation import allocate, largest_remainder, water_fill
 from .base import (
+    EXTERNAL_FIELDS,
     FIELD_SHAPES,
     LUMA,
     SAMPLERS,
     Sampler,
+    SamplerChoice,
     Stage1,
     get_sampler,
     luminance,
@@ -37,7 +40,7 @@ from .sure import SureSampler
 from .uniform import UniformSampler
 
 __all__ = [
-    "FIELD_SHAPES", "LUMA", "SAMPLERS", "Sampler", "Stage1", "allocate", "get_sampler", "largest_remainder",
+    "EXTERNAL_FIELDS", "FIELD_SHAPES", "LUMA", "SAMPLERS", "Sampler", "SamplerChoice", "Stage1", "allocate", "get_sampler", "largest_remainder",
     "luminance", "pixel_moments", "register_sampler", "requirements", "water_fill", "aaf_sample_count",
     "ContrastSampler", "CovarianceSampler", "CovarianceVarSampler", "EntropySampler", "GeometricSampler",
     "OracleSampler", "RelVarSampler", "SureSampler", "UniformSampler",

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
 from ..errors import InputError
+from ..params import Parameters, kind
+from ..registry import Registry
 from ..reuse.matrices import ReuseMatrices
 from .allocation import allocate
 
@@ -63,8 +65,7 @@ class Stage1:
       and their variances over the pixel's samples ``normal_var``,
       ``albedo_var``, ``depth_var``.
     - AAF (aaf.md): second-hit distances ``z_min``, ``z_max`` [P], pixel
-      footprint ``footprint`` [P] (d = 2 t tan(fov/2) / H), constants
-      ``aaf_c``, ``aaf_mu``, ``aaf_O``.
+      footprint ``footprint`` [P] (d = 2 t tan(fov/2) / H).
     - ILFR: ``matrices`` (stage-1 :class:`ReuseMatrices`), ``heuristic`` [P]
       (H_p if precomputed), ``psi`` [M, 3] and ``psi_var`` [M, 3] (cached
       sample values and per-sample variances s_k^2).
@@ -88,9 +89,6 @@ class Stage1:
     z_min: np.ndarray | None = None
     z_max: np.ndarray | None = None
     footprint: np.ndarray | None = None
-    aaf_c: float = 0.4
-    aaf_mu: float = 1.0
-    aaf_O: float = 2.8
     matrices: ReuseMatrices | None = None
     heuristic: np.ndarray | None = None
     psi_var: np.ndarray | None = None
@@ -169,39 +167,36 @@ def pixel_moments(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixels
 
 
 class Sampler:
-    """A per-pixel score for the stage-2 budget (samplers.md).
+    """A per-pixel score for the stage-2 budget (README, Method M7).
 
-    Subclasses set ``name``, ``needs`` (the Stage1 fields read) and
-    ``defaults`` (parameter name -> default), may override
-    :meth:`validate_param`, and implement :meth:`score`. Parameters become
-    attributes (``self.thresholds``, ...).
+    Subclasses set ``name``, ``needs`` (the Stage1 fields read), optionally
+    ``Params`` (a :class:`~reuse_torch.params.Parameters` model: names,
+    types, defaults, bounds, descriptions) and implement :meth:`score`.
+    Parameter values become attributes (``self.thresholds``, ...);
+    ``self.params`` holds all of them, defaults filled.
     """
 
     name: ClassVar[str] = ""
+    summary: ClassVar[str] = ""
     needs: ClassVar[frozenset[str]] = frozenset()
-    defaults: ClassVar[Mapping[str, Any]] = {}
+    Params: ClassVar[type[Parameters]] = Parameters
 
     def __init__(self, **params: Any):
-        unknown = sorted(set(params) - set(self.defaults))
-        if unknown:
-            raise InputError(None, f"sampler.{unknown[0]}",
-                             f"unknown parameter '{unknown[0]}' for sampler '{self.name}'; known: {sorted(self.defaults)}")
-        self.params = {k: self.validate_param(k, params.get(k, v)) for k, v in self.defaults.items()}
+        model = self.Params.parse(params, prefix="sampler", what=f"sampler '{self.name}'", noun="parameter")
+        self.params = model.as_dict()
         for k, v in self.params.items():
             setattr(self, k, v)
-
-    def validate_param(self, key: str, value: Any) -> Any:
-        """Check and normalise one parameter; raise :func:`param_error` on bad values."""
-        return value
-
-    def param_error(self, key: str, message: str) -> InputError:
-        return InputError(None, f"sampler.{key}", f"sampler '{self.name}': {message}")
 
     def check_inputs(self, stage1: Stage1) -> None:
         """ValueError naming every needed Stage1 field that is None."""
         missing = stage1.missing(self.needs)
         if missing:
             raise ValueError(f"sampler '{self.name}' needs Stage1 field(s) {missing}, which are None")
+
+    @property
+    def external_needs(self) -> dict[str, str]:
+        """The needed fields no stage-1 render can compute (they must be given), with what they are."""
+        return {f: EXTERNAL_FIELDS[f] for f in sorted(self.needs) if f in EXTERNAL_FIELDS}
 
     def score(self, stage1: Stage1) -> np.ndarray:
         """[P] float64, >= 0 (NaN allowed: allocation treats NaN as 0)."""
@@ -225,6 +220,11 @@ class Sampler:
         return f"{type(self).__name__}({args})"
 
 
+#: Stage1 fields no stage-1 render computes: a sampler that needs one can run only where it is given
+EXTERNAL_FIELDS = {"oracle_variance": "a measured per-pixel variance of the final estimator (e.g. from a many-seed "
+                                      "run)"}
+
+
 def requirements(samplers: Iterable[Sampler | type[Sampler]]) -> set[str]:
     """Union of the samplers' ``needs``: the Stage1 fields the pipeline must compute."""
     out: set[str] = set()
@@ -233,28 +233,29 @@ def requirements(samplers: Iterable[Sampler | type[Sampler]]) -> set[str]:
     return out
 
 
-SAMPLERS: dict[str, type[Sampler]] = {}
+#: every registered sampler by name (entry-point group ``reuse_torch.samplers``)
+SAMPLERS: Registry[type[Sampler]] = Registry("sampler", "reuse_torch.samplers")
 
 
-def register_sampler(cls: type[Sampler]) -> type[Sampler]:
-    """Class decorator: ``SAMPLERS[cls.name] = cls``. A different class under a taken name is an error."""
+def _check_sampler(cls: type) -> None:
     if not (isinstance(cls, type) and issubclass(cls, Sampler)) or not cls.name:
         raise TypeError(f"register_sampler: {cls!r} is not a Sampler subclass with a name")
-    old = SAMPLERS.get(cls.name)
-    if old is not None and (old.__module__, old.__qualname__) != (cls.__module__, cls.__qualname__):
-        raise ValueError(f"register_sampler: name '{cls.name}' already taken by {old.__module__}.{old.__qualname__}")
+    if not (isinstance(cls.Params, type) and issubclass(cls.Params, Parameters)):
+        raise TypeError(f"register_sampler: {cls.__name__}.Params must be a reuse_torch.params.Parameters subclass")
     unknown = sorted(set(cls.needs) - set(FIELD_SHAPES) - {"matrices"})
     if unknown:
         raise ValueError(f"register_sampler: sampler '{cls.name}' needs unknown Stage1 field(s) {unknown}")
-    SAMPLERS[cls.name] = cls
-    return cls
+
+
+#: class decorator: register a :class:`Sampler` subclass under its ``name`` (a taken name is an error)
+register_sampler = SAMPLERS.decorator(lambda cls: cls.name, _check_sampler)
 
 
 def get_sampler(spec: str | Mapping[str, Any] | Sampler) -> Sampler:
     """A sampler from a name (``"contrast"``), a spec ``{type: name, **params}``, or an instance (returned as is).
 
     Raises :class:`InputError` (field ``sampler``) for an unknown name, and
-    one naming the parameter for unknown or bad parameters.
+    one naming the parameter (``sampler.<key>``) for unknown or bad parameters.
     """
     if isinstance(spec, Sampler):
         return spec
@@ -263,10 +264,62 @@ def get_sampler(spec: str | Mapping[str, Any] | Sampler) -> Sampler:
     elif isinstance(spec, Mapping):
         params = dict(spec)
         if "type" not in params:
-            raise InputError(None, "sampler.type", f"a sampler spec needs a 'type'; known: {sorted(SAMPLERS)}")
+            raise InputError(None, "sampler.type", f"a sampler spec needs a 'type'; known: {', '.join(SAMPLERS)}")
         name = params.pop("type")
     else:
-        raise InputError(None, "sampler", f"expected a sampler name or {{type: name, ...}}, got {type(spec).__name__}")
-    if name not in SAMPLERS:
-        raise InputError(None, "sampler", f"unknown sampler '{name}'; known: {sorted(SAMPLERS)}")
-    return SAMPLERS[name](**params)
+        raise InputError(None, "sampler", f"expected a sampler name or {{type: name, ...}}, got {kind(spec)}")
+    return SAMPLERS.get_or_fail(name, "sampler")(**params)
+
+
+@dataclass(frozen=True)
+class SamplerChoice:
+    """A sampler as a config or the CLI names it: its name, the parameters given, all parameters (defaults filled).
+
+    Built by :meth:`of`, which validates the spec (the sampler is constructed once).
+    """
+
+    name: str
+    params: dict = field(default_factory=dict)
+    resolved: dict = field(default_factory=dict)
+
+    @staticmethod
+    def of(spec: "str | Mapping[str, Any] | SamplerChoice") -> "SamplerChoice":
+        """Validate a sampler spec; :class:`InputError` at ``sampler`` / ``sampler.<key>`` if it is bad."""
+        if isinstance(spec, SamplerChoice):
+            return spec
+        s = get_sampler(spec)
+        given = {} if isinstance(spec, str) else {k: v for k, v in spec.items() if k != "type"}
+        return SamplerChoice(s.name, _plain(given), _plain(s.params))
+
+    @property
+    def spec(self) -> str | dict:
+        """What :func:`get_sampler` takes."""
+        return self.name if not self.params else {"type": self.name, **self.params}
+
+    def build(self) -> Sampler:
+        return get_sampler(self.spec)
+
+    @property
+    def label(self) -> str:
+        """``name`` or ``name[key=value;...]`` (the parameters given)."""
+        if not self.params:
+            return self.name
+        items = ";".join(f"{k}={_compact(v)}" for k, v in sorted(self.params.items()))
+        return f"{self.name}[{items}]"
+
+
+def _compact(v: Any) -> str:
+    if isinstance(v, (list, tuple)):
+        return ",".join(_compact(x) for x in v)
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _plain(v: Any) -> Any:
+    """JSON-like plain data (tuples and numpy arrays -> lists, numpy scalars -> python)."""
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "tolist"):
+        return _plain(v.tolist())
+    return v

@@ -11,8 +11,13 @@ its 3x3 neighbours N(p) (in-image pixels only; pixels with no sample add nothing
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from typing import Annotated
 
+import numpy as np
+from pydantic import Field, field_validator
+
+from ..params import Parameters
 from .base import Sampler, Stage1, register_sampler
 
 
@@ -45,19 +50,28 @@ def michelson_contrast(hi: np.ndarray, lo: np.ndarray, eps: float = 1e-12) -> np
     return np.divide(hi - lo, den, out=np.zeros_like(den), where=ok)
 
 
+class ContrastParams(Parameters):
+    thresholds: Annotated[tuple[float, float, float], Field(strict=False)] = Field(
+        (0.4, 0.3, 0.6), description="T_c, the contrast per channel (R, G, B) that scores 1 (Mitchell: 0.4, 0.3, 0.6)")
+
+    @field_validator("thresholds", mode="before")
+    @classmethod
+    def _three_positive(cls, v):
+        ok = isinstance(v, (list, tuple)) and len(v) == 3 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and 1e-6 <= x <= 1e6 for x in v)
+        if not ok:
+            raise ValueError(f"'thresholds' must be 3 positive numbers (R, G, B) in [1e-6, 1e6], got {v!r}")
+        return tuple(float(x) for x in v)
+
+
 @register_sampler
 class ContrastSampler(Sampler):
     """s_p = max_c C_c / T_c, Michelson contrast over the 3x3 neighbourhood's stage-1 samples."""
 
     name = "contrast"
     needs = frozenset({"sample_pixel", "sample_value"})
-    defaults = {"thresholds": (0.4, 0.3, 0.6)}
-
-    def validate_param(self, key, value):
-        t = np.asarray(value, np.float64) if np.ndim(value) == 1 else None
-        if t is None or t.shape != (3,) or not np.all(t > 0):
-            raise self.param_error(key, f"'{key}' must be 3 positive numbers (R, G, B), got {value!r}")
-        return tuple(float(x) for x in t)
+    summary = "Mitchell's contrast over the 3x3 neighbourhood's stage-1 samples, per channel over a threshold"
+    Params = ContrastParams
 
     def score(self, stage1: Stage1) -> np.ndarray:
         hi, lo = pixel_extrema(stage1.sample_pixel, stage1.sample_value, stage1.num_pixels)

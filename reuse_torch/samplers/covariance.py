@@ -27,6 +27,7 @@ class CovarianceSampler(Sampler):
     """
 
     name = "covariance"
+    summary = "the seed paper's covariance heuristic H_p = sum_k (A_pk^2 - B_pk) of the stage-1 reuse matrices"
     needs = frozenset({"matrices"})
 
     def check_inputs(self, stage1: Stage1) -> None:

@@ -21,6 +21,7 @@ class CovarianceVarSampler(Sampler):
     """s_p = Y(C_p), C_p = :meth:`ReuseMatrices.pixel_terms` (psi = 0, s2 = psi_var).C [P, 3]."""
 
     name = "covariance_var"
+    summary = "the covariance term with per-sample variances, sum_k (A_pk^2 - B_pk) s_k^2 (the paper's future work)"
     needs = frozenset({"matrices", "psi_var"})
 
     def score(self, stage1: Stage1) -> np.ndarray:

@@ -21,7 +21,9 @@ neighbours with a non-finite mean are skipped.
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
+from ..params import Parameters
 from .base import LUMA, Sampler, Stage1, register_sampler
 
 
@@ -63,18 +65,18 @@ def inter_coherence(lum: np.ndarray) -> np.ndarray:
     return tsallis_coherence(n, s1, s2)
 
 
+class EntropyParams(Parameters):
+    inner_weight: float = Field(0.5, ge=0.0, le=1.0, description="w, the weight of the inner-pixel term C_in")
+
+
 @register_sampler
 class EntropySampler(Sampler):
     """s_p = w C_in + (1 - w) C_inter (Tsallis q = 2 coherence of samples and of neighbour means)."""
 
     name = "entropy"
     needs = frozenset({"sample_pixel", "sample_value", "mean"})
-    defaults = {"inner_weight": 0.5}
-
-    def validate_param(self, key, value):
-        if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-            raise self.param_error(key, f"'{key}' must be a number in [0, 1], got {value!r}")
-        return float(value)
+    summary = "Tsallis-entropy coherence of a pixel's stage-1 samples and of its 3x3 neighbours' means"
+    Params = EntropyParams
 
     def score(self, stage1: Stage1) -> np.ndarray:
         c_in = inner_coherence(stage1.sample_pixel, stage1.sample_value, stage1.num_pixels)

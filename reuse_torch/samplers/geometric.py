@@ -6,15 +6,18 @@ physically-based diffuse indirect lighting", ACM TOG 32(4), 2013:
     s_p = n_p = c O^2 (1 + mu z_max / z_min)^2 (mu O d / z_min + 1)^2
 
 with z_min, z_max the stage-1 second-hit distances, d the pixel footprint
-2 t tan(fov_y / 2) / H and the constants c, mu, O from ``Stage1`` (aaf_c,
-aaf_mu, aaf_O). Unclamped (no [1, 100 mu] clamp, no rounding to squares).
+2 t tan(fov_y / 2) / H and the constants c, mu, O (parameters; Mehta's
+Cornell-box values by default, c = 0.2 for larger scenes). Unclamped (no
+[1, 100 mu] clamp, no rounding to squares).
 Pixels with z_min <= 0 or a non-finite input score 0.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
+from ..params import Parameters
 from .base import Sampler, Stage1, register_sampler
 
 
@@ -28,13 +31,21 @@ def aaf_sample_count(z_min: np.ndarray, z_max: np.ndarray, d: np.ndarray,
     return np.where(ok & np.isfinite(n), n, 0.0)
 
 
+class GeometricParams(Parameters):
+    c: float = Field(0.4, gt=0.0, le=100.0, description="c, Mehta's scale of the sample count (0.4 Cornell box, "
+                                                         "0.2 larger scenes)")
+    mu: float = Field(1.0, ge=0.1, le=1.0, description="mu in [0.7, 1], the bandlimit scale (1 for the Cornell box)")
+    O: float = Field(2.8, gt=0.0, le=100.0, description="Omega_max, the diffuse BRDF bandlimit")
+
+
 @register_sampler
 class GeometricSampler(Sampler):
-    """s_p = n_p of aaf.md from ``z_min``, ``z_max``, ``footprint``."""
+    """s_p = n_p of Mehta's AAF sample count from ``z_min``, ``z_max``, ``footprint``."""
 
     name = "geometric"
+    summary = "Mehta et al.'s AAF sample count from the stage-1 second-hit distances (unclamped)"
     needs = frozenset({"z_min", "z_max", "footprint"})
+    Params = GeometricParams
 
     def score(self, stage1: Stage1) -> np.ndarray:
-        return aaf_sample_count(stage1.z_min, stage1.z_max, stage1.footprint,
-                                stage1.aaf_c, stage1.aaf_mu, stage1.aaf_O)
+        return aaf_sample_count(stage1.z_min, stage1.z_max, stage1.footprint, self.c, self.mu, self.O)

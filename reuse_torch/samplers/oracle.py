@@ -17,6 +17,7 @@ class OracleSampler(Sampler):
     """s_p = ``Stage1.oracle_variance`` [P]."""
 
     name = "oracle"
+    summary = "the measured per-pixel variance of the final estimator (an upper bound; needs a many-seed run)"
     needs = frozenset({"oracle_variance"})
 
     def score(self, stage1: Stage1) -> np.ndarray:

@@ -11,8 +11,14 @@ their luminance contribution and is a common proxy.
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
+from ..params import Parameters
 from .base import LUMA, Sampler, Stage1, register_sampler
+
+
+class RelVarParams(Parameters):
+    eps: float = Field(1e-2, ge=1e-12, le=1e6, description="eps in std / sqrt(Y(m)^2 + eps)")
 
 
 @register_sampler
@@ -21,12 +27,8 @@ class RelVarSampler(Sampler):
 
     name = "relvar"
     needs = frozenset({"mean", "var"})
-    defaults = {"eps": 1e-2}
-
-    def validate_param(self, key, value):
-        if not isinstance(value, (int, float)) or not value > 0:
-            raise self.param_error(key, f"'{key}' must be a positive number, got {value!r}")
-        return float(value)
+    summary = "relative standard deviation of the stage-1 pixel mean (production-style)"
+    Params = RelVarParams
 
     def score(self, stage1: Stage1) -> np.ndarray:
         std = np.sqrt(np.maximum(stage1.var @ LUMA, 0.0))

@@ -31,11 +31,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as nnf
 
+from pydantic import Field, field_validator
+
+from ..params import Parameters
 from .base import LUMA, Sampler, Stage1, register_sampler
 
 
@@ -144,23 +148,38 @@ def _chw(a: np.ndarray, stage1: Stage1) -> torch.Tensor:
     return img[None] if img.ndim == 2 else img.permute(2, 0, 1).contiguous()
 
 
+#: the largest spatial sigma a filter may use (its window is (4 sigma + 1)^2 taps)
+MAX_SIGMA = 16.0
+_Sigma = Annotated[float, Field(gt=0.0, le=1e6)]
+
+
+class SureParams(Parameters):
+    scales: Annotated[tuple[float, ...], Field(strict=False)] = Field(
+        (0.0, 1.0, 2.0, 4.0), description="spatial scales sigma_s of the filter bank (0: unfiltered)")
+    smooth_sigma: float = Field(4.0, gt=0.0, le=MAX_SIGMA, description="sigma_s of the filter smoothing each SURE map")
+    sigma_normal: _Sigma = Field(0.8, description="sigma_f of the normal feature")
+    sigma_albedo: _Sigma = Field(0.25, description="sigma_f of the albedo feature")
+    sigma_depth: _Sigma = Field(0.6, description="sigma_f of the normalised depth feature")
+    eps: float = Field(1e-3, ge=1e-12, le=1e6, description="eps in SURE_min / (Y(F)^2 + eps)")
+
+    @field_validator("scales", mode="before")
+    @classmethod
+    def _scales(cls, v):
+        ok = isinstance(v, (list, tuple)) and 0 < len(v) <= 16 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= MAX_SIGMA for x in v)
+        if not ok:
+            raise ValueError(f"'scales' must be a non-empty list of at most 16 sigma_s in [0, {MAX_SIGMA:g}], got {v!r}")
+        return tuple(float(x) for x in v)
+
+
 @register_sampler
 class SureSampler(Sampler):
     """s_p = SURE_min / (Y(F_best)^2 + eps) of a normal/albedo/depth cross-bilateral bank (SBF)."""
 
     name = "sure"
     needs = frozenset({"mean", "var", "normal", "albedo", "depth", "normal_var", "albedo_var", "depth_var"})
-    defaults = {"scales": (0.0, 1.0, 2.0, 4.0), "smooth_sigma": 4.0, "sigma_normal": 0.8,
-                "sigma_albedo": 0.25, "sigma_depth": 0.6, "eps": 1e-3}
-
-    def validate_param(self, key, value):
-        if key == "scales":
-            if np.ndim(value) != 1 or len(value) == 0 or not all(isinstance(s, (int, float)) and s >= 0 for s in value):
-                raise self.param_error(key, f"'scales' must be a non-empty list of sigma_s >= 0, got {value!r}")
-            return tuple(float(s) for s in value)
-        if not isinstance(value, (int, float)) or not value > 0:
-            raise self.param_error(key, f"'{key}' must be a positive number, got {value!r}")
-        return float(value)
+    summary = "SURE-estimated error of a cross-bilateral filter bank over the stage-1 mean (Li et al. 2012)"
+    Params = SureParams
 
     def guide(self, stage1: Stage1, radius: int) -> Guide:
         return Guide.build([

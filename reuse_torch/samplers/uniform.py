@@ -15,6 +15,7 @@ class UniformSampler(Sampler):
     """s_p = 1: the budget is spread evenly (over ``Stage1.mask``)."""
 
     name = "uniform"
+    summary = "the same score everywhere: the budget spread evenly (plain ILFR / AAF)"
     needs = frozenset()
 
     def score(self, stage1: Stage1) -> np.ndarray:

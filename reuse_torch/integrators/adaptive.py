@@ -1,0 +1,350 @@
+"""The two-stage adaptive scheme for ILFR (README, Method M5; the seed paper's section 3.4).
+
+Stage 1 (heuristic computation): M_1 indirect samples per pixel, a cheap
+reconstruction at N_1 rays; a sampler maps the result (:class:`Stage1`) to
+per-pixel scores. Stage 2 (final rendering): a budget M_2 = Mbar_2 x P of new
+samples (P: the pixels that see a non-black surface, the only ones that need
+indirect light) is allocated by score (:func:`allocate`), traced, pooled with the
+stage-1 samples or not (the paper's fair comparisons need both), radii are
+recomputed on the final set, and the image is reconstructed at N_2.
+
+Only what the sampler needs is computed: a sampler that needs nothing
+(``uniform``) skips the stage-1 reconstruction; reuse matrices, per-sample
+variances and G-buffers are built only when a sampler's ``needs`` asks.
+One stage-1 result serves every sampler of a comparison (:func:`run_stage1`
+once, :func:`run_stage2` per sampler).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+import torch
+from pydantic import ConfigDict, Field, field_validator, model_validator
+
+from .. import rng
+from ..errors import InputError
+from ..film import Render, image_layers
+from ..params import Count, NonNegative, Parameters, Rate
+from ..progress import NO_PROGRESS, Progress, as_progress
+from ..samplers import Sampler, SamplerChoice, Stage1, allocate, get_sampler, pixel_moments, requirements
+from ..scene.scene import Scene
+from ..tracer import Tracer
+from .base import Method, register_method
+from .ilfr import (
+    Disks, IndirectSamples, ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter, sample_indirect,
+    sample_variance,
+)
+
+class AdaptiveParams(Parameters):
+    """Parameters of two-stage adaptive ILFR (README, Method M5; the seed paper's section 3.4)."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+
+    sampler: SamplerChoice = Field(SamplerChoice.of("covariance"),
+                                   description="sampler: a name or {type: name, <parameters>}")
+    m1: Count = Field(1, description="M_1, stage-1 indirect samples per pixel")
+    n1: Count = Field(16, description="N_1, stage-1 reconstruction rays per pixel (for samplers that need H_p)")
+    mbar2: Rate = Field(7.0, description="Mbar_2, mean stage-2 samples per pixel (the budget is Mbar_2 x P)")
+    n2: Count = Field(512, description="N_2, final reconstruction rays per pixel")
+    pool: bool = Field(True, description="pool the stage-1 samples into the final reconstruction")
+    rounds: Count = Field(1, description="stage-2 rounds, rescoring between them")
+    cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
+    floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
+    recursive_passes: NonNegative = Field(0, description="recursive filtering passes before the final reconstruction")
+
+    @field_validator("sampler", mode="before")
+    @classmethod
+    def _sampler(cls, v):
+        return SamplerChoice.of(v)
+
+    @model_validator(mode="after")
+    def _cap_floor(self):
+        if self.cap is not None and self.cap < self.floor:
+            raise ValueError(f"cap ({self.cap}) must be >= floor ({self.floor})")
+        return self
+
+
+#: Stage1 fields that need the stage-1 reconstruction pass (N_1 rays per pixel)
+RECONSTRUCTION_FIELDS = {"matrices", "heuristic"}
+#: Stage1 fields that need two sub-paths per sample (per-sample variance)
+VARIANCE_FIELDS = {"psi_var"}
+
+
+@dataclass
+class Stage1Result:
+    """Stage-1 samples and the :class:`Stage1` view samplers score, plus timings."""
+
+    samples: IndirectSamples
+    stage1: Stage1
+    counts: np.ndarray  # [P] samples per pixel
+    mask: np.ndarray  # [P] pixels that need indirect light
+    time_s: dict = field(default_factory=dict)
+
+
+def ray_moments(pixel: np.ndarray, value: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel mean [P, 3] and variance of the mean [P, 3] over all ``rays`` [P] pass-1 rays of each pixel.
+
+    Rays that made no sample (the primary or the secondary ray escaped)
+    are zeros of the pixel's estimator, so they count: mean = sum / M_p, not sum / (samples with a disk).
+    """
+    P = len(rays)
+    n = rays.astype(np.float64)[:, None]
+    s1 = np.stack([np.bincount(pixel, value[:, c], minlength=P) for c in range(3)], 1)
+    mean = np.divide(s1, n, out=np.zeros_like(s1), where=n > 0)
+    dev = np.stack([np.bincount(pixel, (value[:, c] - mean[pixel, c]) ** 2, minlength=P) for c in range(3)], 1)
+    dev += (n - np.bincount(pixel, minlength=P)[:, None]) * mean**2  # the zero-valued rays
+    var = np.divide(dev, n * (n - 1), out=np.zeros_like(dev), where=n > 1)
+    return mean, var
+
+
+def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs: set[str], rec=None,
+                 oracle_variance: np.ndarray | None = None) -> Stage1:
+    """The :class:`Stage1` view of stage-1 samples: only the fields in ``needs`` (cheap ones always)."""
+    cam = scene.camera
+    P = cam.num_pixels
+    s = samples
+    value = s.rho_o * s.psi  # each sample's own estimate of its pixel's indirect radiance
+    mean, var = ray_moments(s.pixel, value, s.rays)
+    f: dict = dict(sample_pixel=s.pixel, sample_value=value, mean=mean, var=var, mask=mask)
+    if needs & {"normal", "albedo", "depth", "normal_var", "albedo_var", "depth_var"}:
+        for name, v in (("normal", s.normal_o), ("albedo", s.rho_o)):
+            f[name], f[name + "_var"], _ = pixel_moments(s.pixel, v, P)
+        d, dv, _ = pixel_moments(s.pixel, s.cam_dist, P)
+        scale = max(float(d.max()), 1e-300)
+        f["depth"], f["depth_var"] = d / scale, dv / scale**2
+    if needs & {"z_min", "z_max", "footprint"}:
+        f.update(second_hit_distances(scene, s, P))
+    if rec is not None:
+        f["heuristic"] = rec.terms.heuristic
+        f["matrices"] = rec.matrices
+        f["psi"] = s.psi
+    if "psi_var" in needs:
+        f["psi_var"] = sample_variance(s)
+        f["psi"] = s.psi
+    if oracle_variance is not None:
+        f["oracle_variance"] = oracle_variance
+    return Stage1(cam.width, cam.height, **f)
+
+
+def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fraction: float = 0.05) -> dict:
+    """z_min, z_max [P] from the pass-1 segment lengths |h - o| and the footprint d [P] (aaf.md).
+
+    z_min = max(z_floor, min_k |h_k - o_k|) with z_floor = 5 % of the scene
+    size; pixels without samples get z_min = z_max = 0 (the geometric score skips them).
+    """
+    dist = np.linalg.norm(s.centre - s.origin, axis=1)
+    zmin = np.full(P, np.inf)
+    np.minimum.at(zmin, s.pixel, dist)
+    zmax = np.zeros(P)
+    np.maximum.at(zmax, s.pixel, dist)
+    t, _, _ = pixel_moments(s.pixel, s.cam_dist, P)
+    has = np.isfinite(zmin)
+    zmin = np.where(has, np.maximum(zmin, floor_fraction * scene.diagonal), 0.0)
+    footprint = scene.camera.pixel_footprint(torch.from_numpy(t)).numpy()
+    return {"z_min": zmin, "z_max": zmax, "footprint": footprint}
+
+
+def run_stage1(
+    scene: Scene,
+    tracer: Tracer,
+    needs: set[str],
+    seed: int,
+    m1: int = AdaptiveParams.default("m1"),
+    n1: int = AdaptiveParams.default("n1"),
+    oracle_variance: np.ndarray | None = None,
+    progress: Progress = NO_PROGRESS,
+) -> Stage1Result:
+    """Stage 1: M_1 samples per pixel (that needs indirect light) and, if needed, a reconstruction at N_1."""
+    if "oracle_variance" in needs and oracle_variance is None:
+        raise InputError(None, "sampler", "the oracle sampler needs a measured per-pixel variance map "
+                         "(oracle_variance, e.g. from a many-seed run); none was given")
+    t0 = time.perf_counter()
+    mask = indirect_mask(scene, tracer)
+    counts = np.where(mask, m1, 0).astype(np.int64)
+    progress.stage("stage 1")
+    samples = sample_indirect(scene, tracer, counts, seed, rng.PASS_INDIRECT,
+                              psi_variance=bool(needs & VARIANCE_FIELDS), progress=progress)
+    t1 = time.perf_counter()
+    rec = None
+    if needs & RECONSTRUCTION_FIELDS:
+        progress.stage("heuristic")
+        disks = Disks.build(samples, scene.epsilon)
+        rec = reconstruct(scene, tracer, disks, n1, seed, keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC,
+                          progress=progress)
+    st = build_stage1(scene, samples, mask, set(needs), rec, oracle_variance)
+    t2 = time.perf_counter()
+    return Stage1Result(samples, st, counts, mask, {"stage1_sampling_s": t1 - t0, "stage1_heuristic_s": t2 - t1})
+
+
+def run_stage2(
+    scene: Scene,
+    tracer: Tracer,
+    stage1: Stage1Result,
+    sampler: Sampler | str | dict,
+    seed: int,
+    progress: Progress = NO_PROGRESS,
+    **params,
+) -> Render:
+    """Stage 2 for one sampler: allocate Mbar_2 x P samples by score (in ``rounds`` rounds,
+    rescoring between them), trace them, pool or discard stage 1, rebuild the disks, reconstruct at N_2.
+
+    ``params``: the :class:`AdaptiveParams` fields of stage 2 (mbar2, n2, pool,
+    rounds, n1 for rescoring, cap, floor, recursive_passes; m1 is stage 1's).
+    Layers: image, direct, indirect, heuristic (final H_p), support, score
+    (the first round's), allocation (indirect samples per pixel in the final
+    set). Metadata: samples spent (stage 1 + stage 2, discarded ones
+    included), time per stage.
+    """
+    sampler = get_sampler(sampler) if not isinstance(sampler, Sampler) else sampler
+    p = AdaptiveParams.parse(params, what="method adaptive")
+    t0 = time.perf_counter()
+    mask = stage1.mask
+    budget_total = int(round(p.mbar2 * int(mask.sum())))
+    per_round = [budget_total // p.rounds + (1 if r < budget_total % p.rounds else 0) for r in range(p.rounds)]
+    st, first_scores = stage1.stage1, None
+    final = stage1.samples if p.pool else None
+    spent = stage1.samples.rays.sum()
+    progress.stage("stage 2")
+    for r, budget in enumerate(per_round):
+        scores = sampler(st)  # checks that stage 1 has what the sampler needs
+        first_scores = scores if first_scores is None else first_scores
+        counts = allocate(scores, budget, cap=p.cap, floor=p.floor, mask=mask)
+        new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r,
+                              psi_variance=stage1.samples.psi_var is not None, progress=progress)
+        spent += new.rays.sum()
+        final = new if final is None else final.pooled(new)
+        if r + 1 < p.rounds:  # rescore on everything traced so far
+            needs = requirements([sampler])
+            rec = None
+            if needs & RECONSTRUCTION_FIELDS:
+                rec = reconstruct(scene, tracer, Disks.build(final, scene.epsilon), p.n1, seed,
+                                  keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC + 16 * (r + 1))
+            st = build_stage1(scene, final, mask, needs, rec, stage1.stage1.oracle_variance)
+    t1 = time.perf_counter()
+    progress.stage("radii")
+    disks = Disks.build(final, scene.epsilon)
+    progress.update(final.num_samples)
+    psi = recursive_filter(scene, tracer, disks, seed, passes=p.recursive_passes) if p.recursive_passes else final.psi
+    progress.stage("reconstruction")
+    rec = reconstruct(scene, tracer, disks, p.n2, seed, psi=psi, progress=progress)
+    t2 = time.perf_counter()
+    cam = scene.camera
+    layers = image_layers(
+        cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
+        heuristic=rec.terms.heuristic, support=rec.supported_fraction(p.n2),
+        score=np.nan_to_num(first_scores, nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
+    )
+    meta = {
+        "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": p.n2,
+        "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "width": cam.width, "height": cam.height,
+        "samples_spent": int(spent), "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
+        "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
+        "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
+        **stage1.time_s, "stage2_sampling_s": t1 - t0, "final_render_s": t2 - t1,
+        "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": final.nonfinite + rec.nonfinite,
+    }
+    return Render(layers, meta)
+
+
+def _stage2_options(p: AdaptiveParams) -> dict:
+    """The stage-2 part of ``p`` (everything but the sampler and M_1)."""
+    return {k: v for k, v in p.as_dict().items() if k not in ("sampler", "m1")}
+
+
+@register_method
+class Adaptive(Method):
+    """Two-stage adaptive ILFR: stage 1 scores pixels with a sampler, stage 2 spends the budget by score."""
+
+    name = "adaptive"
+    summary = "two-stage adaptive ILFR: a sampler's stage-1 scores allocate Mbar_2 x P extra samples"
+    Params = AdaptiveParams
+    rate_keys = ("m1", "n1", "mbar2", "n2", "pool")
+    preview = {"m1": 1, "n1": 2, "mbar2": 1.0, "n2": 2, "rounds": 1, "cap": None, "floor": 0}
+
+    def share_key(self, params: AdaptiveParams) -> tuple:
+        """Samplers with the same M_1, N_1 and per-sample-variance need share one stage 1 per seed."""
+        traced_variance = bool(set(params.sampler.build().needs) & VARIANCE_FIELDS)
+        return (params.m1, params.n1, traced_variance)
+
+    def check_inputs(self, params: AdaptiveParams) -> None:
+        """A sampler that needs data no stage 1 computes (the oracle) cannot run from the CLI or a config."""
+        ext = params.sampler.build().external_needs
+        if ext:
+            field, what = next(iter(ext.items()))
+            raise InputError(None, "sampler", f"sampler '{params.sampler.name}' needs Stage1.{field} ({what}), "
+                                              "which neither the CLI nor the harness provides")
+
+    def render(self, scene: Scene, tracer: Tracer, seed: int, params: AdaptiveParams,
+               progress: Progress = NO_PROGRESS, oracle_variance: np.ndarray | None = None) -> Render:
+        s = params.sampler.build()
+        self._plan(scene, [params], progress)
+        st1 = run_stage1(scene, tracer, requirements([s]), seed, params.m1, params.n1, oracle_variance, progress)
+        return run_stage2(scene, tracer, st1, s, seed, progress, **_stage2_options(params))
+
+    def render_shared(self, scene: Scene, tracer: Tracer, seed: int, params: Sequence[AdaptiveParams],
+                      progress: Progress = NO_PROGRESS) -> list[Render | Exception]:
+        """Stage 1 once (the union of the samplers' needs; all params share M_1, N_1), stage 2 per params.
+
+        Time charged to a run: stage 1 and its own stage 2, except that the
+        stage-1 reconstruction at N_1 is charged only to samplers that need it;
+        the uncharged total is ``time_s_shared``.
+        """
+        try:
+            if len({(p.m1, p.n1) for p in params}) > 1:
+                raise ValueError("render_shared: every params must have the same m1 and n1")
+            samplers = [p.sampler.build() for p in params]
+            needs = requirements(samplers)
+            self._plan(scene, params, progress)
+            t0 = time.perf_counter()
+            st1 = run_stage1(scene, tracer, needs, seed, params[0].m1, params[0].n1, progress=progress)
+        except Exception as e:  # noqa: BLE001  (every run of the group fails with it)
+            return [RuntimeError(f"stage 1: {type(e).__name__}: {e}") for _ in params]
+        stage1_wall = time.perf_counter() - t0
+        out: list[Render | Exception] = []
+        for p, s in zip(params, samplers):
+            t1 = time.perf_counter()
+            try:
+                render = run_stage2(scene, tracer, st1, s, seed, progress, **_stage2_options(p))
+            except Exception as e:  # noqa: BLE001
+                out.append(e)
+                continue
+            meta = render.metadata
+            charged = shared = float(meta["time_s"])
+            if needs & RECONSTRUCTION_FIELDS and not set(s.needs) & RECONSTRUCTION_FIELDS:
+                charged -= float(meta.get("stage1_heuristic_s", 0.0))
+            meta.update(time_s=charged, time_s_shared=shared, m1=p.m1, n1=p.n1, stage1_samplers=len(params),
+                        stage1_needs=sorted(needs), wall_s=stage1_wall + time.perf_counter() - t1)
+            out.append(render)
+        return out
+
+    @staticmethod
+    def _plan(scene: Scene, params: Sequence[AdaptiveParams], progress: Progress) -> None:
+        P = scene.camera.num_pixels
+        needs = requirements([p.sampler.build() for p in params])
+        p0 = params[0]
+        progress.plan(("stage 1", P * p0.m1, 4.0), ("heuristic", P * p0.n1 if needs & RECONSTRUCTION_FIELDS else 0),
+                      *((("stage 2", P * p.mbar2, 4.0), ("radii", P * (p.m1 + p.mbar2), 2.0),
+                         ("reconstruction", P * p.n2)) for p in params))
+
+    def stem(self, params: AdaptiveParams) -> str:
+        return f"{params.sampler.label}_m{params.m1}n{params.n1}_mbar{params.mbar2:g}_n{params.n2}"
+
+    def summary_lines(self, render: Render) -> list[str]:
+        return ilfr_summary_lines(render.metadata)
+
+
+def render_adaptive(scene: Scene, sampler: str | dict = AdaptiveParams.default("sampler").spec, seed: int = 0, *,
+                    tracer: Tracer | None = None, progress: Progress | bool = False,
+                    oracle_variance: np.ndarray | None = None, **params) -> Render:
+    """:class:`Adaptive` as a function: ``render_adaptive(scene, "covariance", seed=0, mbar2=3, n2=64)``.
+
+    Keywords are :class:`AdaptiveParams` fields (defaults: the seed paper's covariance setting).
+    """
+    method = Adaptive()
+    p = method.params(params, sampler=sampler)
+    return method.render(scene, tracer or Tracer(scene), seed, p, as_progress(progress, "adaptive"), oracle_variance)

@@ -1,0 +1,164 @@
+"""Typed parameters of rendering methods and samplers (pydantic v2), and their errors as :class:`InputError`.
+
+A method or a sampler declares its parameters once, as a :class:`Parameters`
+model: names, types, defaults, bounds and a one-line description each. The
+CLI builds its flags from the model, the experiment config validates run
+groups with it and the harness fills defaults from it, so a parameter's facts
+live in one place. Models are frozen, forbid unknown keys, accept no
+implicit conversions (``"64"`` is not an integer, ``1`` is not ``true``) and
+no NaN or infinity.
+
+Errors: :func:`input_error` turns a pydantic ``ValidationError`` into the
+project's one-line :class:`~reuse_torch.errors.InputError` naming the file
+and the field (``configs/x.yaml: runs[1].mbar2: must be >= 0, got -1``),
+with the allowed keys listed for an unknown one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import InputError
+
+#: the most samples or rays per pixel any rate may ask for (keeps sample counters and memory sane)
+MAX_PER_PIXEL = 1 << 16
+
+#: an integer >= 1 (a count: samples, rays, rounds)
+Count = Annotated[int, Field(ge=1, le=MAX_PER_PIXEL)]
+#: an integer >= 0
+NonNegative = Annotated[int, Field(ge=0, le=MAX_PER_PIXEL)]
+#: a finite float >= 0 (a mean rate such as Mbar_2)
+Rate = Annotated[float, Field(ge=0.0, lt=float(MAX_PER_PIXEL))]
+#: a path depth: -1 (unbounded) or >= 1 segments
+Depth = Annotated[int, Field(ge=-1, le=1024)]
+
+
+class Parameters(BaseModel):
+    """Base of every parameter model: frozen, no unknown keys, no implicit conversion, finite floats.
+
+    Subclasses declare fields with defaults and a ``description`` (shown by
+    ``reuse-torch render --method M --help`` and in ``reuse-torch list``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False,
+                              validate_default=True)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """The parameter names, in declaration order."""
+        return tuple(cls.model_fields)
+
+    @classmethod
+    def default(cls, name: str) -> Any:
+        """The default of parameter ``name``."""
+        return cls.model_fields[name].get_default(call_default_factory=True)
+
+    @classmethod
+    def parse(cls, values: Mapping[str, Any], source: str | Path | None = None, prefix: str = "",
+              what: str = "", noun: str = "key") -> "Parameters":
+        """Validate ``values`` (missing keys take their defaults); :class:`InputError` on bad input.
+
+        ``source`` and ``prefix`` locate the error (file, and the field path the
+        keys live under, e.g. ``runs[1]``); ``what`` names the owner in the
+        unknown-key message (e.g. ``method ilfr``), ``noun`` what a key is called there.
+        """
+        try:
+            return cls.model_validate(dict(values))
+        except ValidationError as e:
+            raise input_error(e, source, prefix, cls.field_names(), what, noun) from None
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{name: value}`` of every parameter, values as validated (tuples, nested specs kept as they are)."""
+        return {k: getattr(self, k) for k in type(self).model_fields}
+
+
+def kind(v: Any) -> str:
+    """How a value reads in an error message: ``a string '64'``, ``the number 64.5``, ..."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"the boolean {str(v).lower()}"
+    if isinstance(v, int):
+        return f"the integer {v}"
+    if isinstance(v, float):
+        return f"the number {v!r}"
+    if isinstance(v, str):
+        return f"the string {v!r}"
+    if isinstance(v, (list, tuple)):
+        return f"a list {list(v)!r}"
+    if isinstance(v, Mapping):
+        return "a mapping"
+    return f"{type(v).__name__} {v!r}"
+
+
+def _bound_text(ctx: Mapping[str, Any] | None) -> str:
+    ops = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+    return " and ".join(f"{ops[k]} {ctx[k]}" for k in ops if ctx and k in ctx)
+
+
+def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: str = "", noun: str = "key") -> str:
+    """One pydantic error (an item of ``ValidationError.errors()``) as a sentence of ours."""
+    t, v, ctx = err["type"], err.get("input"), err.get("ctx") or {}
+    if t == "extra_forbidden":
+        key = err["loc"][-1] if err["loc"] else v
+        allowed = list(allowed)
+        return (f"unknown {noun} '{key}'{f' for {where}' if where else ''}; "
+                f"allowed: {', '.join(allowed) if allowed else 'none (it takes no parameters)'}")
+    if t == "missing":
+        return "required, but missing"
+    if t in ("int_type", "int_from_float", "int_parsing"):
+        return f"expected an integer, got {kind(v)}"
+    if t in ("bool_type", "bool_parsing"):
+        return f"expected true or false, got {kind(v)}"
+    if t in ("float_type", "float_parsing"):
+        return f"expected a number, got {kind(v)}"
+    if t == "finite_number":
+        return f"expected a finite number, got {kind(v)}"
+    if t in ("string_type",):
+        return f"expected a string, got {kind(v)}"
+    if t in ("greater_than_equal", "greater_than", "less_than_equal", "less_than"):
+        return f"must be {_bound_text(ctx)}, got {v!r}"
+    if t == "literal_error":
+        return f"expected one of {ctx.get('expected', '?')}, got {kind(v)}"
+    if t in ("tuple_type", "list_type"):
+        return f"expected a list, got {kind(v)}"
+    if t in ("value_error", "assertion_error"):
+        e = ctx.get("error")
+        return str(e) if e is not None else err["msg"].removeprefix("Value error, ")
+    return err["msg"]
+
+
+def field_path(prefix: str, loc: Iterable[Any]) -> str:
+    """``runs[1]`` + ``("thresholds", 2)`` -> ``runs[1].thresholds[2]``."""
+    out = prefix
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part not in ("", "__root__"):
+            out = f"{out}.{part}" if out else str(part)
+    return out
+
+
+def input_error(e: ValidationError, source: str | Path | None, prefix: str = "", allowed: Iterable[str] = (),
+                what: str = "", noun: str = "key") -> InputError:
+    """The first error of ``e`` as an :class:`InputError` located at ``source``: ``prefix`` + its location.
+
+    A validator that raised an :class:`InputError` itself (a nested spec, such
+    as a sampler's own parameters) keeps its finer location: an error at
+    field ``sampler.thresholds`` raised while validating ``runs[0].sampler``
+    is reported at ``runs[0].sampler.thresholds``.
+    """
+    err = e.errors(include_url=False)[0]
+    loc = list(err["loc"])
+    inner = (err.get("ctx") or {}).get("error")
+    if isinstance(inner, InputError):
+        if inner.field and loc and inner.field.split(".")[0].split("[")[0] == str(loc[-1]):
+            loc = loc[:-1] + [inner.field]
+        return InputError(source if inner.source is None else inner.source, field_path(prefix, loc) or None,
+                          inner.message)
+    return InputError(source, field_path(prefix, loc) or None,
+                      describe_error(err, allowed, where=what or prefix or "the top level", noun=noun))
