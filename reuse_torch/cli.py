@@ -1,152 +1,323 @@
 """Command line: ``reuse-torch render SCENE --method path --spp 256 --seed 0 --out results/render``.
 
-SCENE is a built-in scene name (``cornell_box``, ...) or a YAML scene file.
-``reuse-torch run CONFIG [--quick]`` runs an experiment config (``configs/``; the
-schema is documented in ``reuse_torch/harness/config.py``) into ``results/<name>/``.
-Bad input prints one line naming the file and the field, and exits with status 2.
+Subcommands:
+
+- ``render SCENE``: one image of a built-in scene (``cornell_box``, ...) or a
+  YAML scene file, with any registered method; the method's parameters are
+  flags built from its parameter model (``reuse-torch render SCENE --method
+  ilfr --help`` lists them, with defaults);
+- ``run CONFIG [--quick]``: an experiment config (``configs/``; schema in
+  ``reuse_torch/harness/config.py``) into ``<out>/<name>/``;
+- ``list [scenes|methods|samplers]``: what is available, one line each.
+
+``--plugin FILE.py`` or ``--plugin package.module`` (repeatable) imports
+plugins that register methods or samplers. Bad input prints one line naming
+the file or flag and the field, and exits with status 2; Ctrl-C exits with 130.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import os
 import sys
 import time
+import types
+import typing
 import warnings
 from pathlib import Path
+from typing import Any
 
+from . import __version__
 from .errors import InputError
 
+#: flags every ``render`` takes, whatever the method
+COMMON_RENDER_FLAGS = ("--method", "--seed", "--width", "--height", "--out", "--name", "--quiet", "--plugin",
+                       "--threads", "--reference", "--help")
 
-def _int_at_least(low: int, what: str):
-    """An argparse type: an integer >= ``low``."""
-    def parse(text: str) -> int:
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (``reuse-torch render: error: ...``), exit status 2."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def _optional(parse):
+    def parse_or_none(text: str):
+        return None if text.lower() in ("none", "null") else parse(text)
+    return parse_or_none
+
+
+def _yaml_value(text: str) -> Any:
+    """A flag value that is a name, a list ``[1, 2]`` or a mapping ``{type: contrast, thresholds: [..]}``."""
+    import yaml
+
+    if text[:1] in "[{":
         try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a {what} integer, got {text!r}") from None
-        if v < low:
-            raise argparse.ArgumentTypeError(f"expected a {what} integer, got {v}")
-        return v
-    return parse
+            return yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise argparse.ArgumentTypeError(f"cannot read {text!r} as YAML: {e}") from None
+    return text
 
 
-_positive_int = _int_at_least(1, "positive")
-MAX_SAMPLES_PER_PIXEL = 1 << 16  # far beyond any useful rate; keeps sample ids and memory sane
-_seed = _int_at_least(0, "non-negative")
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="reuse-torch", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="command", required=True)
+def add_parameter_flags(parser: argparse.ArgumentParser, method) -> None:
+    """One flag per field of the method's parameter model, typed, with its description and default."""
+    group = parser.add_argument_group(f"method '{method.name}' parameters", method.summary)
+    for name, f in method.Params.model_fields.items():
+        default = f.get_default(call_default_factory=True)
+        shown = getattr(default, "label", default)
+        kw: dict[str, Any] = dict(dest=f"param__{name}", default=argparse.SUPPRESS,
+                                  help=f"{f.description or name} (default: {shown})")
+        ann = f.annotation
+        args = typing.get_args(ann)
+        optional = typing.get_origin(ann) in (typing.Union, types.UnionType) and type(None) in args
+        base = next((a for a in args if a is not type(None)), ann) if optional else ann
+        if typing.get_origin(base) is typing.Annotated:
+            base = typing.get_args(base)[0]
+        if base is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif typing.get_origin(base) is typing.Literal:
+            kw["choices"] = typing.get_args(base)
+        elif base in (int, float):
+            kw["type"] = _optional(_int if base is int else _float) if optional else (_int if base is int else _float)
+            kw["metavar"] = "N" if base is int else "X"
+        else:
+            kw["type"] = _yaml_value
+            kw["metavar"] = "VALUE"
+        group.add_argument(_flag(name), **kw)
 
-    r = sub.add_parser("render", help="render one image of a scene")
-    r.add_argument("scene", help="built-in scene name or YAML scene file")
-    r.add_argument("--method", default="path", help="rendering method (default: path)")
-    r.add_argument("--spp", type=_positive_int, default=64, help="samples per pixel (path tracer)")
-    r.add_argument("--seed", type=_seed, default=0)
-    r.add_argument("--width", type=_positive_int, default=None, help="override the camera's width")
-    r.add_argument("--height", type=_positive_int, default=None, help="override the camera's height")
-    r.add_argument("--max-depth", type=int, default=-1, help="longest path in segments, -1 = unbounded (Mitsuba's convention)")
-    r.add_argument("--rr-depth", type=_positive_int, default=5, help="first vertex where Russian roulette may end a path")
-    r.add_argument("--estimator", choices=("mis", "bsdf", "light"), default="mis", help="direct light estimator (path)")
-    g = r.add_argument_group("ilfr")
-    g.add_argument("--mp", type=_positive_int, default=1, help="indirect light samples per pixel, M_p (ilfr)")
-    g.add_argument("--n", type=_positive_int, default=512, help="reconstruction rays per pixel, N (ilfr)")
-    g.add_argument("--recursive-passes", type=int, default=0, help="recursive filtering passes, 0 = off (ilfr)")
-    g.add_argument("--gather-rays", type=_positive_int, default=16, help="gather rays per disk for recursive filtering")
-    g.add_argument("--variance-maps", action="store_true", help="also write V_p, C_p and the predicted variance (ilfr)")
-    a = r.add_argument_group("adaptive (two-stage ILFR)")
-    a.add_argument("--sampler", default="covariance", help="sampler name (adaptive)")
-    a.add_argument("--m1", type=_positive_int, default=1, help="stage-1 samples per pixel, M_1")
-    a.add_argument("--n1", type=_positive_int, default=16, help="stage-1 reconstruction rays, N_1")
-    a.add_argument("--mbar2", type=float, default=7.0, help="mean stage-2 samples per pixel, Mbar_2")
-    a.add_argument("--no-pool", action="store_true", help="discard the stage-1 samples in the final reconstruction")
-    a.add_argument("--rounds", type=_positive_int, default=1, help="stage-2 rounds, rescoring between them")
-    r.add_argument("--out", default="results/render", help="output directory")
-    r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<spp>spp_s<seed>)")
-    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+def build_parser(method=None) -> argparse.ArgumentParser:
+    p = OneLineParser(prog="reuse-torch", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"reuse-torch {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+
+    r = sub.add_parser("render", help="render one image of a scene",
+                       description="Render one image. The method's parameters are flags; "
+                                   "`reuse-torch render SCENE --method M --help` lists those of M.")
+    r.add_argument("scene", help="built-in scene name (reuse-torch list scenes) or YAML scene file")
+    r.add_argument("--method", default="path", help="rendering method (reuse-torch list methods; default: path)")
+    r.add_argument("--seed", type=_int, default=0, help="seed; the same seed and flags give a bit-identical image (default: 0)")
+    r.add_argument("--width", type=_int, default=None, help="override the camera's width")
+    r.add_argument("--height", type=_int, default=None, help="override the camera's height")
+    r.add_argument("--out", default="results/render", help="output directory (default: results/render)")
+    r.add_argument("--name", default=None, help="output file stem (default: <scene>_<method>_<rates>_s<seed>)")
+    r.add_argument("--reference", default=None, metavar="REF.exr",
+                   help="print RMSE and relMSE (image and indirect layers) against this EXR")
+    _common_flags(r)
+    if method is not None:
+        add_parameter_flags(r, method)
 
     x = sub.add_parser("run", help="run an experiment config (methods x samplers x seeds) and write its report",
                        description="Run every (point, sampler, seed) of an experiment config that is not finished "
-                                   "yet, then write results/<name>/: results.csv, results.md, images/, plots/, "
+                                   "yet, then write <out>/<name>/: results.csv, results.md, images/, plots/, "
                                    "report.json. Rerunning resumes; failed runs are retried.")
     x.add_argument("config", help="experiment config (YAML), e.g. configs/example_tiny.yaml")
     x.add_argument("--quick", action="store_true",
-                   help="apply the config's quick: section (fewer seeds, lower resolution, ...); "
-                        "writes <name>_quick/")
+                   help="apply the config's quick: section (fewer seeds, lower resolution, ...); writes <name>_quick/")
     x.add_argument("--out", default="results", help="results root: <out>/<name>/ and <out>/cache/ (default: results)")
     x.add_argument("--executor", choices=("local", "dask", "serial"), default=None,
                    help="override the config's executor type (local process pool, Dask, or serial in-process)")
-    x.add_argument("--workers", type=_positive_int, default=None, help="override the executor's number of workers")
-    x.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    x.add_argument("--workers", type=_int, default=None, help="override the executor's number of workers")
+    _common_flags(x)
+
+    lst = sub.add_parser("list", help="list the built-in scenes, the methods and the samplers, one line each")
+    lst.add_argument("what", nargs="?", choices=("scenes", "methods", "samplers"), default=None)
+    lst.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
+                     help="import a plugin first (repeatable)")
     return p
 
 
+def _common_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", "-q", action="count", default=0,
+                   help="no progress bar and no summary; twice: not even the paths written")
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
+                   help="import a plugin file (.py) or module that registers methods or samplers (repeatable)")
+    p.add_argument("--threads", type=_int, default=None,
+                   help="compute threads (Embree tracing, numba, torch); default: all cores")
+
+
+# --------------------------------------------------------------------------- render
+def _method_flags_error(argv: list[str], method_name: str) -> str | None:
+    """If ``argv`` holds a flag of another method, the message that says so."""
+    from .integrators import METHODS, get_method
+
+    own = {_flag(n) for n in get_method(method_name).Params.field_names()}
+    for tok in argv:
+        flag = tok.split("=", 1)[0]
+        if not flag.startswith("--") or flag in own or flag in COMMON_RENDER_FLAGS:
+            continue
+        owners = [m for m in METHODS if flag in {_flag(n) for n in METHODS[m].Params.field_names()}
+                  or flag.removeprefix("--no-") in {n.replace("_", "-") for n in METHODS[m].Params.field_names()}]
+        if owners:
+            return (f"{flag} is a parameter of method {', '.join(owners)}, not of {method_name} "
+                    f"(see reuse-torch render SCENE --method {method_name} --help)")
+    return None
+
+
+def parse_render(argv: list[str]) -> argparse.Namespace:
+    """Two passes: find ``--method`` and ``--plugin`` first, then parse with that method's flags."""
+    from .integrators import get_method
+    from .plugins import load_plugins
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--method", default="path")
+    pre.add_argument("--plugin", action="append", default=[])
+    known, _ = pre.parse_known_args(argv[1:])
+    load_plugins(known.plugin)
+    method = get_method(known.method, "--method")
+    parser = build_parser(method)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        message = _method_flags_error(extra, method.name) or f"unrecognized arguments: {' '.join(extra)}"
+        parser.exit(2, f"reuse-torch render: error: {message}\n")
+    args.method_obj = method
+    args.param_values = {k.removeprefix("param__"): v for k, v in vars(args).items() if k.startswith("param__")}
+    return args
+
+
+def _as_flag_error(e: InputError) -> InputError:
+    """A parameter error from the model, located at its flag (``mbar2`` -> ``--mbar2``)."""
+    if e.source is not None or not e.field:
+        return e
+    head, _, rest = e.field.partition(".")
+    return InputError(None, _flag(head) + (f" ({rest})" if rest else ""), e.message)
+
+
+def _check_output(out: Path, stem: str) -> None:
+    """Fail before rendering if the outputs could not be written: a bad stem, or an unwritable directory."""
+    if not stem or "/" in stem or "\\" in stem or stem in (".", "..") or stem.startswith(".") or len(stem) > 200:
+        raise InputError(None, "--name", f"expected a plain file name (no path separators, not starting with '.', "
+                                         f"at most 200 characters), got {stem!r}")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(None, "--out", f"{probe} is not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(None, "--out", f"{probe} is not writable")
+
+
+def _set_threads(n: int | None) -> None:
+    if n is None:
+        return
+    if n < 1:
+        raise InputError(None, "--threads", f"must be >= 1, got {n}")
+    import numba
+    import torch
+
+    os.environ["REUSE_TORCH_TRACE_THREADS"] = str(n)
+    torch.set_num_threads(n)
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
 def cmd_render(args: argparse.Namespace) -> int:
-    from .integrators import METHODS
+    from .integrators.base import Method
     from .io import save_image
+    from .progress import Progress
     from .provenance import git_revision
     from .scene import get_scene
+    from .tracer import Tracer
 
-    if args.method not in METHODS:
-        raise InputError("--method", None, f"unknown method {args.method!r}; known: {sorted(METHODS)}")
-    if args.max_depth == 0 or args.max_depth < -1:
-        raise InputError("--max-depth", None, f"must be -1 (unbounded) or >= 1, got {args.max_depth}")
-    if args.recursive_passes < 0:
-        raise InputError("--recursive-passes", None, f"must be >= 0, got {args.recursive_passes}")
+    method: Method = args.method_obj
+    if args.seed < 0:
+        raise InputError(None, "--seed", f"must be >= 0, got {args.seed}")
+    _set_threads(args.threads)
+    try:
+        params = method.params(args.param_values)
+        method.check_inputs(params)
+    except InputError as e:
+        raise _as_flag_error(e) from None
+    for flag, v in (("--width", args.width), ("--height", args.height)):
+        if v is not None and not 1 <= v <= 1 << 14:
+            raise InputError(None, flag, f"must be in [1, 16384], got {v}")
     scene = get_scene(args.scene, args.width, args.height)
-    t0 = time.perf_counter()
-    options, rates = METHOD_OPTIONS[args.method](args)
-    render = METHODS[args.method](scene, seed=args.seed, progress=not args.quiet, **options)
-    meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source, wall_time_s=time.perf_counter() - t0)
-    stem = args.name or f"{scene.name}_{args.method}_{rates}_s{args.seed}"
+    reference = _read_reference(args.reference, scene) if args.reference else None
+    stem = args.name or f"{scene.name}_{method.name}_{method.stem(params)}_s{args.seed}"
     out = Path(args.out) / stem
+    _check_output(out.parent, stem)
+    t0 = time.perf_counter()
+    with Progress(f"{method.name} {scene.camera.width}x{scene.camera.height}", enabled=not args.quiet) as progress:
+        render = method.render(scene, Tracer(scene), args.seed, params, progress)
+    meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source,
+                wall_time_s=time.perf_counter() - t0)
+    existed = Path(f"{out}.exr").exists()
     written = save_image(out, render.layers, meta)
     if not args.quiet:
-        print(f"{scene.name}: {args.method} {scene.camera.width}x{scene.camera.height} ({rates}) in "
-              f"{render.metadata['time_s']:.2f} s; mean radiance {render.image.mean().item():.5f}; "
-              f"non-finite samples zeroed: {render.metadata['nonfinite_samples']}")
-        if args.method in ("ilfr", "adaptive"):
-            m = render.metadata
-            print(f"  indirect samples {m['indirect_samples']}, unsupported rays {m['unsupported_rays']} of "
-                  f"{m['reconstruction_rays']}, fallback pixels {m['fallback_pixels']}, "
-                  f"disk hits per ray {m['disk_hits_per_ray']:.1f}")
-        for path in written:
-            print(f"  wrote {path}")
+        m = render.metadata
+        print(f"{scene.name}: {method.name} {scene.camera.width}x{scene.camera.height} ({method.stem(params)}) in "
+              f"{m['time_s']:.2f} s; mean radiance {render.image.mean().item():.5f}; "
+              f"non-finite samples zeroed: {m.get('nonfinite_samples', 0)}")
+        for line in method.summary_lines(render):
+            print(f"  {line}")
+        if reference is not None:
+            print(f"  {_compare_text(render, reference)}")
+    if args.quiet < 2:
+        note = " (replaced the earlier files)" if existed else ""
+        print(f"wrote {written[0]} and {len(written) - 1} PNG previews in {written[0].parent}{note}"
+              if args.quiet else "\n".join(f"  wrote {p}" for p in written))
     return 0
 
 
-def _path_options(args) -> tuple[dict, str]:
-    opts = dict(spp=args.spp, max_depth=args.max_depth, rr_depth=args.rr_depth, estimator=args.estimator)
-    return opts, f"{args.spp}spp"
+def _read_reference(path: str, scene) -> dict:
+    from .io import read_exr
+
+    try:
+        layers, _ = read_exr(path)
+    except Exception as e:  # noqa: BLE001  (a missing or damaged reference is the user's input)
+        raise InputError(path, "--reference", f"cannot read the reference EXR: {type(e).__name__}: {e}") from None
+    image = layers.get("image", layers.get("rgb"))
+    if image is None or image.ndim != 3:
+        raise InputError(path, "--reference", f"no RGB 'image' (or main) layer; layers: {sorted(layers)}")
+    want = (scene.camera.height, scene.camera.width)
+    if image.shape[:2] != want:
+        raise InputError(path, "--reference", f"is {image.shape[1]}x{image.shape[0]}, the render is {want[1]}x{want[0]}")
+    return {"image": image, **({"indirect": layers["indirect"]} if "indirect" in layers else {})}
 
 
-def _ilfr_options(args) -> tuple[dict, str]:
-    if args.mp >= MAX_SAMPLES_PER_PIXEL:
-        raise InputError("--mp", None, f"must be below {MAX_SAMPLES_PER_PIXEL}, got {args.mp}")
-    opts = dict(mp=args.mp, n=args.n, rr_depth=args.rr_depth, recursive_passes=args.recursive_passes,
-                gather_rays=args.gather_rays, variance_maps=args.variance_maps)
-    rf = f"_rf{args.recursive_passes}" if args.recursive_passes else ""
-    return opts, f"mp{args.mp}_n{args.n}{rf}"
+def _compare_text(render, reference: dict) -> str:
+    from .metrics import relmse, rmse
+
+    parts = []
+    for layer in ("image", "indirect"):
+        if layer in reference and layer in render.layers:
+            x = render.layers[layer].numpy()
+            parts.append(f"{layer}: RMSE {rmse(x, reference[layer]):.5g}, relMSE {relmse(x, reference[layer]):.5g}")
+    return "against the reference: " + "; ".join(parts)
 
 
-def _adaptive_options(args) -> tuple[dict, str]:
-    if not (math.isfinite(args.mbar2) and 0 <= args.mbar2 < MAX_SAMPLES_PER_PIXEL):
-        raise InputError("--mbar2", None, f"must be a finite number in [0, {MAX_SAMPLES_PER_PIXEL}), got {args.mbar2}")
-    opts = dict(sampler=args.sampler, m1=args.m1, n1=args.n1, mbar2=args.mbar2, n2=args.n, pool=not args.no_pool,
-                rounds=args.rounds, recursive_passes=args.recursive_passes)
-    return opts, f"{args.sampler}_m{args.m1}n{args.n1}_mbar{args.mbar2:g}_n{args.n}"
-
-
-METHOD_OPTIONS = {"path": _path_options, "ilfr": _ilfr_options, "adaptive": _adaptive_options}
+# --------------------------------------------------------------------------- run
 def cmd_run(args: argparse.Namespace) -> int:
     """``reuse-torch run CONFIG``: exit 0 if every run finished, 1 if some failed, 130 if interrupted."""
     import signal
 
     from .harness import load_config, run_experiment, write_report
+    from .plugins import load_plugins
 
+    load_plugins(args.plugin)
+    _set_threads(args.threads)
     exp = load_config(args.config, quick=args.quick).with_executor(args.executor, args.workers)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(None, "--out", f"{out} is not a directory")
 
     def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
         raise KeyboardInterrupt
@@ -164,8 +335,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{exp.name}: {summary.total} runs ({summary.skipped} already finished, {summary.rendered} rendered, "
               f"{files.failed} failed) in {summary.time_s:.1f} s on executor {exp.executor.type}")
-        for path in (files.csv, files.markdown, files.manifest, *files.plots):
-            print(f"  wrote {path}")
+    if args.quiet < 2:
+        paths = (files.csv, files.markdown, files.manifest, *files.plots)
+        print(f"wrote {files.csv.parent}/: results.csv, results.md, report.json, plots/, images/" if args.quiet
+              else "\n".join(f"  wrote {p}" for p in paths))
     if summary.reference_error:
         print(f"reuse-torch: the reference failed: {summary.reference_error}", file=sys.stderr)
     for run_id, error in summary.failures:
@@ -173,18 +346,53 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if (files.failed or files.missing or summary.reference_error) else 0
 
 
-COMMANDS = {"render": cmd_render, "run": cmd_run}
+# --------------------------------------------------------------------------- list
+def cmd_list(args: argparse.Namespace) -> int:
+    from .integrators import METHODS
+    from .plugins import load_plugins
+    from .samplers import SAMPLERS
+    from .scene import BUILTIN_SCENES
+
+    load_plugins(args.plugin)
+    what = [args.what] if args.what else ["scenes", "methods", "samplers"]
+    if "scenes" in what:
+        print("scenes (or any YAML scene file):")
+        for name, fn in sorted(BUILTIN_SCENES.items()):
+            print(f"  {name:16s} {(fn.__doc__ or '').strip().splitlines()[0]}")
+    if "methods" in what:
+        print("methods (reuse-torch render SCENE --method M --help for their flags):")
+        for name in METHODS:
+            m = METHODS[name]
+            defaults = " ".join(f"{k}={getattr(v, 'label', v)}" for k, v in m.Params().as_dict().items())
+            print(f"  {name:16s} {m.summary}\n  {'':16s}   {defaults}")
+    if "samplers" in what:
+        print("samplers (for --method adaptive --sampler S):")
+        for name in SAMPLERS:
+            s = SAMPLERS[name]
+            params = " ".join(f"{k}={v}" for k, v in s.Params().as_dict().items())
+            print(f"  {name:16s} {s.summary}" + (f"\n  {'':16s}   {params}" if params else ""))
+    return 0
+
+
+COMMANDS = {"render": cmd_render, "run": cmd_run, "list": cmd_list}
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")
+            if argv[:1] == ["render"]:
+                args = parse_render(argv)
+            else:
+                args = build_parser().parse_args(argv)
             return COMMANDS[args.command](args)
     except InputError as e:
         print(f"reuse-torch: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("reuse-torch: interrupted; nothing was written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

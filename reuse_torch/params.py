@@ -69,7 +69,7 @@ class Parameters(BaseModel):
         try:
             return cls.model_validate(dict(values))
         except ValidationError as e:
-            raise input_error(e, source, prefix, cls.field_names(), what, noun) from None
+            raise input_error(e, source, prefix, cls.field_names(), what, noun, model=cls) from None
 
     def as_dict(self) -> dict[str, Any]:
         """``{name: value}`` of every parameter, values as validated (tuples, nested specs kept as they are)."""
@@ -110,6 +110,11 @@ def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: s
                 f"allowed: {', '.join(allowed) if allowed else 'none (it takes no parameters)'}")
     if t == "missing":
         return "required, but missing"
+    if t in ("dict_type", "model_type", "mapping_type"):
+        return f"expected a mapping of keys, got {kind(v)}"
+    if t in ("too_short", "too_long"):
+        n = ctx.get("min_length") if t == "too_short" else ctx.get("max_length")
+        return f"expected {'at least' if t == 'too_short' else 'at most'} {n} item(s), got {kind(v)}"
     if t in ("int_type", "int_from_float", "int_parsing"):
         return f"expected an integer, got {kind(v)}"
     if t in ("bool_type", "bool_parsing"):
@@ -123,7 +128,8 @@ def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: s
     if t in ("greater_than_equal", "greater_than", "less_than_equal", "less_than"):
         return f"must be {_bound_text(ctx)}, got {v!r}"
     if t == "literal_error":
-        return f"expected one of {ctx.get('expected', '?')}, got {kind(v)}"
+        expected = str(ctx.get("expected", "?")).replace("'", "").replace(" or ", ", ")
+        return f"expected one of {expected}, got {kind(v)}"
     if t in ("tuple_type", "list_type"):
         return f"expected a list, got {kind(v)}"
     if t in ("value_error", "assertion_error"):
@@ -144,7 +150,7 @@ def field_path(prefix: str, loc: Iterable[Any]) -> str:
 
 
 def input_error(e: ValidationError, source: str | Path | None, prefix: str = "", allowed: Iterable[str] = (),
-                what: str = "", noun: str = "key") -> InputError:
+                what: str = "", noun: str = "key", model: type[BaseModel] | None = None) -> InputError:
     """The first error of ``e`` as an :class:`InputError` located at ``source``: ``prefix`` + its location.
 
     A validator that raised an :class:`InputError` itself (a nested spec, such
@@ -153,12 +159,29 @@ def input_error(e: ValidationError, source: str | Path | None, prefix: str = "",
     is reported at ``runs[0].sampler.thresholds``.
     """
     err = e.errors(include_url=False)[0]
-    loc = list(err["loc"])
+    return _located(err, source, prefix, list(err["loc"]), allowed, what or prefix or "the top level", noun, model)
+
+
+def relocate(e: ValidationError, source: str | Path | None, field: str, skip: int = 1) -> InputError:
+    """The first error of ``e`` as an :class:`InputError` at ``field``, dropping the first ``skip`` location parts.
+
+    For a value validated on its own at a known place (``runs[0].n[1]``),
+    where pydantic's location (``("n",)``) would name the field again.
+    """
+    err = e.errors(include_url=False)[0]
+    return _located(err, source, field, list(err["loc"])[skip:], (), field, "key", None)
+
+
+def _located(err, source, prefix, loc, allowed, where, noun, model) -> InputError:
     inner = (err.get("ctx") or {}).get("error")
     if isinstance(inner, InputError):
-        if inner.field and loc and inner.field.split(".")[0].split("[")[0] == str(loc[-1]):
-            loc = loc[:-1] + [inner.field]
+        # a nested spec's own error (e.g. a sampler parameter): keep its finer location below the field
+        sub = inner.field.split(".", 1)[1] if inner.field and "." in inner.field else ""
+        loc = loc + ([sub] if sub else [])
         return InputError(source if inner.source is None else inner.source, field_path(prefix, loc) or None,
                           inner.message)
-    return InputError(source, field_path(prefix, loc) or None,
-                      describe_error(err, allowed, where=what or prefix or "the top level", noun=noun))
+    message = describe_error(err, allowed, where=where, noun=noun)
+    if err["type"] == "missing" and model is not None and loc and loc[-1] in model.model_fields:
+        description = model.model_fields[loc[-1]].description
+        message = f"required: {description}" if description else message
+    return InputError(source, field_path(prefix, loc) or None, message)

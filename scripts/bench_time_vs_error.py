@@ -16,7 +16,7 @@ import csv
 import io
 from pathlib import Path
 
-from reuse_torch.adaptive import render_adaptive
+from reuse_torch.integrators.adaptive import render_adaptive
 from reuse_torch.external import mitsuba as mts
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path

@@ -26,3 +26,16 @@ def furnace_scene(albedo: float, emission: tuple[float, float, float], res: int 
 def cornell_small():
     scene = builtin_scene("cornell_box", 24, 24)
     return scene, Tracer(scene)
+
+
+@pytest.fixture
+def registry_snapshot():
+    """Methods and samplers registered during the test are unregistered after it."""
+    from reuse_torch.integrators import METHODS
+    from reuse_torch.samplers import SAMPLERS
+
+    saved = [(reg, dict(reg._items)) for reg in (METHODS, SAMPLERS)]
+    yield
+    for reg, items in saved:
+        reg._items.clear()
+        reg._items.update(items)

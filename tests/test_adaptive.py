@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from reuse_torch.adaptive import render_adaptive, run_stage1, run_stage2, second_hit_distances
+from reuse_torch.integrators.adaptive import render_adaptive, run_stage1, run_stage2, second_hit_distances
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.samplers import Sampler, get_sampler, register_sampler, requirements
 from reuse_torch.scene import builtin_scene
@@ -67,7 +67,7 @@ def test_budget_is_exact_and_samples_are_counted(cornell32, pool):
 
 
 def test_uniform_sampler_needs_no_heuristic_pass(cornell32, monkeypatch):
-    import reuse_torch.adaptive as adaptive
+    import reuse_torch.integrators.adaptive as adaptive
 
     scene, tracer = cornell32
     calls = []
@@ -135,7 +135,7 @@ def test_covariance_adaptive_beats_uniform_at_equal_samples():
 
 
 def test_stage1_moments_count_rays_that_made_no_sample():
-    from reuse_torch.adaptive import ray_moments
+    from reuse_torch.integrators.adaptive import ray_moments
 
     pixel = np.array([0, 0, 1])
     value = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0], [4.0, 4.0, 4.0]])

@@ -22,7 +22,7 @@ def test_render_path_writes_exr_and_png_with_metadata(tmp_path, capsys):
 
 
 def test_adaptive_summary_is_printed(tmp_path, capsys):
-    assert main(["render", "cornell_box", "--method", "adaptive", "--mbar2", "1", "--n", "4", "--width", "8",
+    assert main(["render", "cornell_box", "--method", "adaptive", "--mbar2", "1", "--n2", "4", "--width", "8",
                  "--height", "8", "--out", str(tmp_path)]) == 0
     assert "unsupported rays" in capsys.readouterr().out
 
@@ -33,7 +33,7 @@ def test_render_ilfr_and_adaptive(tmp_path):
     layers, meta = read_exr(tmp_path / "cornell_box_ilfr_mp2_n8_s0.exr")
     assert {"heuristic", "support", "V", "C", "predicted_variance"} <= set(layers) and meta["n"] == 8
     assert main(["render", "cornell_box", "--method", "adaptive", "--sampler", "contrast", "--m1", "4", "--mbar2", "2",
-                 "--no-pool", "--n", "8", "--width", "16", "--height", "16", "--out", str(tmp_path), "--quiet"]) == 0
+                 "--no-pool", "--n2", "8", "--width", "16", "--height", "16", "--out", str(tmp_path), "--quiet"]) == 0
     layers, meta = read_exr(tmp_path / "cornell_box_adaptive_contrast_m4n16_mbar2_n8_s0.exr")
     assert meta["sampler"] == "contrast" and meta["pool"] is False and "allocation" in layers
 

@@ -20,7 +20,7 @@ from reuse_torch.errors import InputError
 from reuse_torch.harness import config as hconfig
 from reuse_torch.harness import load_config, run_experiment, write_report
 from reuse_torch.harness import runner as hrunner
-from reuse_torch.harness.runner import expand_runs, run_paths
+from reuse_torch.harness.runs import expand_runs, run_paths
 from reuse_torch.io import read_exr
 from reuse_torch.metrics import mean_and_stderr, relmse, rmse
 
@@ -243,23 +243,23 @@ def test_cli_terminated_and_resumed(tmp_path):
 
 # --------------------------------------------------------------------------- failures and stage-1 sharing
 def test_failed_runs_are_recorded_and_retried(tmp_path, monkeypatch):
-    from reuse_torch.integrators import METHODS
+    from reuse_torch.integrators import Ilfr, PathTracer
 
-    orig_ilfr, orig_path = METHODS["ilfr"], METHODS["path"]
+    orig_ilfr, orig_path = Ilfr.render, PathTracer.render
 
-    def nan_for_seed_1(scene, *, seed, **kw):
-        r = orig_ilfr(scene, seed=seed, **kw)
+    def nan_for_seed_1(self, scene, tracer, seed, params, *a, **kw):
+        r = orig_ilfr(self, scene, tracer, seed, params, *a, **kw)
         if seed == 1 and scene.camera.width == 16:
             r.layers["image"] = r.layers["image"] * float("nan")
         return r
 
-    def broken_path(scene, *, seed, **kw):
-        if kw.get("spp") == 2:
+    def broken_path(self, scene, tracer, seed, params, *a, **kw):
+        if params.spp == 2:
             raise ValueError("the path tracer broke")
-        return orig_path(scene, seed=seed, **kw)
+        return orig_path(self, scene, tracer, seed, params, *a, **kw)
 
-    monkeypatch.setitem(METHODS, "ilfr", nan_for_seed_1)
-    monkeypatch.setitem(METHODS, "path", broken_path)
+    monkeypatch.setattr(Ilfr, "render", nan_for_seed_1)
+    monkeypatch.setattr(PathTracer, "render", broken_path)
     doc = dict(SMALL, executor={"type": "serial"}, runs=[{"method": "ilfr", "n": 8}, {"method": "path", "spp": 2}])
     cfg = write_config(tmp_path / "f.yaml", doc)
     assert run_cli(cfg, "--out", tmp_path, "--quiet") == 1
@@ -273,8 +273,8 @@ def test_failed_runs_are_recorded_and_retried(tmp_path, monkeypatch):
     assert "## Failed runs" in md and "the path tracer broke" in md
     assert re.search(r"\| ilfr \|.*\| 1/2 \|", md)
 
-    monkeypatch.setitem(METHODS, "ilfr", orig_ilfr)
-    monkeypatch.setitem(METHODS, "path", orig_path)
+    monkeypatch.setattr(Ilfr, "render", orig_ilfr)
+    monkeypatch.setattr(PathTracer, "render", orig_path)
     summary = run_experiment(load_config(cfg), tmp_path, progress=False)
     assert (summary.skipped, summary.rendered, summary.failed) == (1, 3, 0)
     write_report(load_config(cfg), tmp_path)
@@ -282,8 +282,8 @@ def test_failed_runs_are_recorded_and_retried(tmp_path, monkeypatch):
 
 
 def test_samplers_share_one_stage_1_per_seed_without_changing_numbers(tmp_path, monkeypatch):
-    import reuse_torch.adaptive as adaptive
-    from reuse_torch.integrators import METHODS
+    import reuse_torch.integrators.adaptive as adaptive
+    from reuse_torch.integrators import render_adaptive
     from reuse_torch.scene import get_scene
 
     calls = []
@@ -306,7 +306,7 @@ def test_samplers_share_one_stage_1_per_seed_without_changing_numbers(tmp_path, 
     # the shared stage 1 gives the numbers each sampler gets on its own
     scene = get_scene("cornell_box", 16, 16)
     for run in expand_runs(load_config(cfg)):
-        own = METHODS["adaptive"](scene, sampler=run.point.sampler.spec, seed=run.seed, n1=4, mbar2=1.0, n2=8)
+        own = render_adaptive(scene, run.point.sampler.spec, seed=run.seed, n1=4, mbar2=1.0, n2=8)
         stored = read_exr(run_paths(tmp_path / "small", run.run_id)[1])[0]
         np.testing.assert_array_equal(stored["image"], own.layers["image"].numpy().astype(np.float32))
         np.testing.assert_array_equal(stored["allocation"], own.layers["allocation"].numpy().astype(np.float32))
@@ -350,7 +350,7 @@ BAD = [
      "runs[0].sampler.thresholds", "3 positive numbers"),
     ("unknown top key", {"colour": "red"}, "colour", "allowed: name, scene"),
     ("unknown group key", {"runs": [{"method": "ilfr", "mbar2": 3}]}, "runs[0].mbar2", "allowed: method, sweep, mp"),
-    ("unknown reference key", {"reference": {"sp": 4}}, "reference.sp", "allowed: method, spp"),
+    ("unknown reference key", {"reference": {"sp": 4}}, "reference.sp", "allowed: method, seed, spp"),
     ("unknown method", {"runs": [{"method": "aaff"}]}, "runs[0].method", "unknown method 'aaff'"),
     ("reference not path", {"reference": {"method": "ilfr"}}, "reference.method", "path tracer"),
     ("reference seed reused", {"seeds": [0, 1000]}, "reference.seed", "also a run seed"),
@@ -374,7 +374,8 @@ def test_bad_configs_fail_before_rendering_naming_the_field(case, change, field,
 
     monkeypatch.setattr(hrunner, "execute_task", no_rendering)
     for name in list(METHODS):
-        monkeypatch.setitem(METHODS, name, no_rendering)
+        monkeypatch.setattr(METHODS[name], "render", no_rendering)
+        monkeypatch.setattr(METHODS[name], "render_shared", no_rendering)
     doc = {"scene": "cornell_box", "resolution": [16, 16], "runs": [{"method": "ilfr"}]} | change
     cfg = write_config(tmp_path / "bad.yaml", doc)
     with pytest.raises(InputError) as e:
@@ -464,7 +465,7 @@ def test_every_shipped_config_is_valid(path):
 
 def test_indirect_metrics_compare_the_indirect_layers():
     from reuse_torch import metrics
-    from reuse_torch.harness.runner import compute_metrics
+    from reuse_torch.harness.records import compute_metrics
 
     rs = np.random.default_rng(0)
     run = {k: rs.uniform(size=(4, 5, 3)) for k in ("image", "indirect")}

@@ -8,19 +8,23 @@
     summary = run_experiment(exp, "results")             # skips finished runs, records failures
     files = write_report(exp, "results")                 # results/<name>/results.csv, .md, images/, plots/
 
-Modules: :mod:`.config` (the YAML schema, documented with a complete
-example), :mod:`.runner` (run ids, tasks, the reference cache, run records),
-:mod:`.executors` (local process pool, Dask, serial), :mod:`.report`
-(CSV, Markdown, images over seeds, plots, report.json).
+Modules, one concept each: :mod:`.config` (the YAML schema, documented with a
+complete example), :mod:`.runs` (runs and their stable ids), :mod:`.tasks`
+(the plain-data work units and the pure task function), :mod:`.records` (run
+records, the reference cache, metrics), :mod:`.executors` (local process pool,
+Dask, serial), :mod:`.runner` (running an experiment, resumable),
+:mod:`.report` (CSV, Markdown, images over seeds, plots, report.json).
 """
 
 from __future__ import annotations
 
-from .config import Experiment, ExecutorSpec, Point, ReferenceSpec, SamplerChoice, load_config
+from .config import Experiment, ExecutorSpec, Point, ReferenceSpec, load_config
 from .report import ReportFiles, write_report
-from .runner import RunSpec, RunSummary, Task, TaskResult, execute_task, expand_runs, run_experiment
+from .runner import RunSummary, run_experiment
+from .runs import RunSpec, expand_runs
+from .tasks import Task, TaskResult, execute_task
 
 __all__ = [
-    "Experiment", "ExecutorSpec", "Point", "ReferenceSpec", "ReportFiles", "RunSpec", "RunSummary", "SamplerChoice",
-    "Task", "TaskResult", "execute_task", "expand_runs", "load_config", "run_experiment", "write_report",
+    "Experiment", "ExecutorSpec", "Point", "ReferenceSpec", "ReportFiles", "RunSpec", "RunSummary", "Task",
+    "TaskResult", "execute_task", "expand_runs", "load_config", "run_experiment", "write_report",
 ]

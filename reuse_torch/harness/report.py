@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from .config import Experiment, Point
-from .runner import RunSpec, expand_runs, load_record, load_reference, reference_id, run_paths
+from .records import load_record, load_reference
+from .runs import RunSpec, expand_runs, reference_id, run_paths
 
 #: layers averaged over seeds into the per-point images (besides the image and its variance)
 MEAN_LAYERS = ("heuristic", "allocation", "score", "support", "predicted_variance", "V", "C")

@@ -327,9 +327,10 @@ class Adaptive(Method):
         P = scene.camera.num_pixels
         needs = requirements([p.sampler.build() for p in params])
         p0 = params[0]
+        per_run = [(("stage 2", P * p.mbar2, 4.0), ("radii", P * (p.m1 + p.mbar2), 2.0), ("reconstruction", P * p.n2))
+                   for p in params]
         progress.plan(("stage 1", P * p0.m1, 4.0), ("heuristic", P * p0.n1 if needs & RECONSTRUCTION_FIELDS else 0),
-                      *((("stage 2", P * p.mbar2, 4.0), ("radii", P * (p.m1 + p.mbar2), 2.0),
-                         ("reconstruction", P * p.n2)) for p in params))
+                      *(stage for run in per_run for stage in run))
 
     def stem(self, params: AdaptiveParams) -> str:
         return f"{params.sampler.label}_m{params.m1}n{params.n1}_mbar{params.mbar2:g}_n{params.n2}"

@@ -59,6 +59,12 @@ class Method:
         base = values.as_dict() if isinstance(values, Parameters) else dict(values or {})
         return self.Params.parse({**base, **overrides}, what=f"method {self.name}")
 
+    def check_inputs(self, params: Parameters) -> None:
+        """Checks that need more than one parameter's model (raise :class:`InputError` naming the field).
+
+        Called by the CLI and the config loader before anything renders.
+        """
+
     # -- rendering ----------------------------------------------------------------------------
     def render(self, scene, tracer, seed: int, params: Parameters, progress: Progress = NO_PROGRESS) -> Render:
         """One image of ``scene`` with ``params`` and ``seed`` (bit-identical for the same inputs)."""
