@@ -147,6 +147,16 @@ def test_stage1_moments_count_rays_that_made_no_sample():
 
 
 def test_covariance_var_sampler_runs_in_rounds(cornell32):
+    """Rounds split the budget exactly and rescore on everything traced so far (the scores move)."""
     scene, tracer = cornell32
-    r = render_adaptive(scene, "covariance_var", seed=0, mbar2=2, n1=8, n2=8, rounds=2, tracer=tracer)
-    assert r.metadata["samples_used"] == int(r.layers["allocation"].sum())
+    r = render_adaptive(scene, "covariance_var", seed=0, m1=1, mbar2=2, n1=8, n2=8, rounds=2, tracer=tracer)
+    m = r.metadata
+    P_mask = int((r.layers["allocation"].numpy() > 0).sum())  # every masked pixel holds its stage-1 sample
+    budget = int(round(2 * P_mask))
+    assert m["round_budgets"] == [budget // 2 + budget % 2, budget // 2]
+    assert m["samples_spent"] == P_mask + budget  # stage 1 (M_1 = 1 per masked pixel) + Mbar_2 P exactly
+    assert m["samples_used"] == int(r.layers["allocation"].sum()) == m["samples_spent"]
+    assert len(m["round_score_change"]) == 1 and 0.01 < m["round_score_change"][0] <= 1.0
+    one = render_adaptive(scene, "covariance_var", seed=0, m1=1, mbar2=2, n1=8, n2=8, rounds=1, tracer=tracer)
+    assert one.metadata["samples_spent"] == m["samples_spent"] and one.metadata["round_score_change"] == []
+    assert not np.array_equal(one.layers["allocation"].numpy(), r.layers["allocation"].numpy())

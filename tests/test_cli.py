@@ -54,3 +54,68 @@ def test_bad_input_is_one_line_naming_the_field(argv, needle, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0] and "Traceback" not in err[0]
     assert not list(tmp_path.iterdir())  # nothing half-written
+
+
+def test_method_help_lists_that_methods_flags_with_defaults(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["render", "cornell_box", "--method", "ilfr", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--mp N" in out and "--n N" in out and "(default: 512)" in out and "--variance-maps" in out
+    assert "--spp" not in out and "--mbar2" not in out and "--sampler" not in out
+    with pytest.raises(SystemExit):
+        main(["render", "cornell_box", "--method", "adaptive", "--help"])
+    out = capsys.readouterr().out
+    assert "--n2 N" in out and "--mbar2 X" in out and "(default: covariance)" in out and "--no-pool" in out
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--method", "ilfr", "--spp", "999"], "--spp is a parameter of method path, not of ilfr"),
+    (["--method", "path", "--mbar2", "3"], "--mbar2 is a parameter of method adaptive, not of path"),
+    (["--method", "ilfr", "--max-depth", "1"], "--max-depth is a parameter of method path"),
+    (["--method", "path", "--bogus", "1"], "unrecognized arguments: --bogus"),
+])
+def test_a_flag_the_method_does_not_take_is_an_error(argv, needle, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["render", "cornell_box", *argv, "--out", str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+    assert not list(tmp_path.iterdir())
+
+
+def test_list_and_version(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("cornell_box", "boxes_room", "path", "ilfr", "adaptive", "covariance", "contrast", "sure"):
+        assert f"  {name} " in out
+    assert "n=512" in out and "n2=512" in out
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("reuse-torch ")
+
+
+def test_reference_flag_prints_the_error_against_a_reference(tmp_path, capsys):
+    base = ["render", "cornell_box", "--width", "8", "--height", "8", "--out", str(tmp_path)]
+    assert main(base + ["--spp", "16", "--name", "ref", "-qq"]) == 0
+    assert main(base + ["--spp", "2", "--reference", str(tmp_path / "ref.exr")]) == 0
+    out = capsys.readouterr().out
+    assert "against the reference: image: RMSE" in out and "indirect: RMSE" in out
+    assert main(base + ["--width", "9", "--reference", str(tmp_path / "ref.exr")]) == 2
+    assert "is 8x8, the render is 9x8" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, field", [
+    (["--name", "../escaped"], "--name"),
+    (["--name", ".hidden"], "--name"),
+    (["--out", "FILE"], "--out"),
+    (["--out", "FILE/below"], "--out"),
+])
+def test_outputs_are_checked_before_rendering(flags, field, tmp_path, capsys):
+    (tmp_path / "FILE").write_text("a file")
+    flags = [f.replace("FILE", str(tmp_path / "FILE")) for f in flags]
+    out = ["--out", str(tmp_path / "o")] if "--out" not in flags else []
+    assert main(["render", "cornell_box", "--width", "8", "--height", "8", *out, *flags]) == 2
+    err = capsys.readouterr().err
+    assert f": {field}:" in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]

@@ -206,13 +206,13 @@ def run_stage2(
     mask = stage1.mask
     budget_total = int(round(p.mbar2 * int(mask.sum())))
     per_round = [budget_total // p.rounds + (1 if r < budget_total % p.rounds else 0) for r in range(p.rounds)]
-    st, first_scores = stage1.stage1, None
+    st, round_scores = stage1.stage1, []
     final = stage1.samples if p.pool else None
     spent = stage1.samples.rays.sum()
     progress.stage("stage 2")
     for r, budget in enumerate(per_round):
         scores = sampler(st)  # checks that stage 1 has what the sampler needs
-        first_scores = scores if first_scores is None else first_scores
+        round_scores.append(scores)
         counts = allocate(scores, budget, cap=p.cap, floor=p.floor, mask=mask)
         new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r,
                               psi_variance=stage1.samples.psi_var is not None, progress=progress)
@@ -237,11 +237,13 @@ def run_stage2(
     layers = image_layers(
         cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
         heuristic=rec.terms.heuristic, support=rec.supported_fraction(p.n2),
-        score=np.nan_to_num(first_scores, nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
+        score=np.nan_to_num(round_scores[0], nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
     )
     meta = {
         "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": p.n2,
-        "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "width": cam.width, "height": cam.height,
+        "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "round_budgets": per_round,
+        "round_score_change": [score_change(a, b) for a, b in zip(round_scores, round_scores[1:])],
+        "width": cam.width, "height": cam.height,
         "samples_spent": int(spent), "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
         "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
         "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
@@ -249,6 +251,15 @@ def run_stage2(
         "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": final.nonfinite + rec.nonfinite,
     }
     return Render(layers, meta)
+
+
+def score_change(a: np.ndarray, b: np.ndarray) -> float:
+    """How much a rescoring changed the scores: sum |a' - b'| / 2 of the two scores normalised to sum 1 (0..1)."""
+    a, b = (np.nan_to_num(np.maximum(x, 0.0), nan=0.0, posinf=0.0) for x in (a, b))
+    sa, sb = a.sum(), b.sum()
+    if sa <= 0 or sb <= 0:
+        return 0.0 if sa == sb else 1.0
+    return float(np.abs(a / sa - b / sb).sum() / 2)
 
 
 def _stage2_options(p: AdaptiveParams) -> dict:
