@@ -73,6 +73,14 @@ def sum_samples(block: torch.Tensor) -> torch.Tensor:
     return acc
 
 
+def pixel_sum(pixel: np.ndarray, values: np.ndarray, num_pixels: int) -> np.ndarray:
+    """Per-pixel float64 sums [P, ...] of per-sample ``values`` [S, ...] owned by ``pixel`` [S] (empty S gives 0s)."""
+    v = np.asarray(values, np.float64)
+    flat = v.reshape(len(v), int(np.prod(v.shape[1:])))
+    out = np.stack([np.bincount(pixel, flat[:, c], minlength=num_pixels) for c in range(flat.shape[1])], 1)
+    return out.astype(np.float64, copy=False).reshape((num_pixels,) + v.shape[1:])
+
+
 def pixel_chunks(num_pixels: int, spp: int, rays_per_chunk: int):
     """Consecutive pixel ranges whose spp samples make about ``rays_per_chunk`` rays."""
     step = max(1, rays_per_chunk // max(spp, 1))

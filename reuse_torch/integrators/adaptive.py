@@ -28,7 +28,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from .. import rng
 from ..errors import InputError
-from ..film import Render, image_layers
+from ..film import Render, image_layers, pixel_sum
 from ..params import Count, NonNegative, Parameters, Rate
 from ..progress import NO_PROGRESS, Progress, as_progress
 from ..samplers import Sampler, SamplerChoice, Stage1, allocate, get_sampler, pixel_moments, requirements
@@ -94,9 +94,9 @@ def ray_moments(pixel: np.ndarray, value: np.ndarray, rays: np.ndarray) -> tuple
     """
     P = len(rays)
     n = rays.astype(np.float64)[:, None]
-    s1 = np.stack([np.bincount(pixel, value[:, c], minlength=P) for c in range(3)], 1)
+    s1 = pixel_sum(pixel, value, P)
     mean = np.divide(s1, n, out=np.zeros_like(s1), where=n > 0)
-    dev = np.stack([np.bincount(pixel, (value[:, c] - mean[pixel, c]) ** 2, minlength=P) for c in range(3)], 1)
+    dev = pixel_sum(pixel, (value - mean[pixel]) ** 2, P)
     dev += (n - np.bincount(pixel, minlength=P)[:, None]) * mean**2  # the zero-valued rays
     var = np.divide(dev, n * (n - 1), out=np.zeros_like(dev), where=n > 1)
     return mean, var
@@ -115,7 +115,7 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
         for name, v in (("normal", s.normal_o), ("albedo", s.rho_o)):
             f[name], f[name + "_var"], _ = pixel_moments(s.pixel, v, P)
         d, dv, _ = pixel_moments(s.pixel, s.cam_dist, P)
-        scale = max(float(d.max()), 1e-300)
+        scale = float(d.max()) if d.size and d.max() > 0 else 1.0  # depth normalised to [0, 1]
         f["depth"], f["depth_var"] = d / scale, dv / scale**2
     if needs & {"z_min", "z_max", "footprint"}:
         f.update(second_hit_distances(scene, s, P))

@@ -78,8 +78,8 @@ class ReuseMatrices:
 
     def pixel_terms(self, psi: np.ndarray, s2: np.ndarray | None = None) -> "PixelTerms":
         """Everything per pixel in one pass over the entries (:func:`_row_terms`)."""
+        out = PixelTerms.empty(self.num_pixels, s2 is not None)
         s2 = np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64)
-        out = PixelTerms.empty(self.num_pixels, s2.shape[0] > 0)
         _row_terms(self.start, self.length, self.col, self.A, self.B, self.B_lum, self.n_support,
                    np.ascontiguousarray(psi, np.float64), s2, out.indirect, out.heuristic, out.V, out.C)
         return out

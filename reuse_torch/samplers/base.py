@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import InputError
+from ..film import pixel_sum
 from ..params import Parameters, kind
 from ..registry import Registry
 from ..reuse.matrices import ReuseMatrices
@@ -155,11 +156,10 @@ def pixel_moments(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixels
     """
     idx = np.asarray(sample_pixel, np.int64)
     x = np.asarray(sample_value, np.float64)
-    x2 = x.reshape(len(x), -1)
+    x2 = x.reshape(len(x), int(np.prod(x.shape[1:])))
     n = np.bincount(idx, minlength=num_pixels)
-    per_pixel = lambda v: np.stack([np.bincount(idx, v[:, c], minlength=num_pixels) for c in range(v.shape[1])], 1)  # noqa: E731
-    mean = per_pixel(x2) / np.maximum(n, 1)[:, None]
-    sq = per_pixel((x2 - mean[idx]) ** 2)
+    mean = pixel_sum(idx, x2, num_pixels) / np.maximum(n, 1)[:, None]
+    sq = pixel_sum(idx, (x2 - mean[idx]) ** 2, num_pixels)
     nn = n[:, None].astype(np.float64)
     var = np.divide(sq, nn * (nn - 1), out=np.zeros_like(sq), where=nn > 1)
     shape = (num_pixels,) + x.shape[1:]

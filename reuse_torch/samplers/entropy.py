@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from ..film import pixel_sum
 from ..params import Parameters
 from .base import LUMA, Sampler, Stage1, register_sampler
 
@@ -44,8 +45,8 @@ def inner_coherence(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixe
     """C_in [P] over each pixel's sample luminances."""
     y = np.maximum(sample_value @ LUMA, 0.0)
     n = np.bincount(sample_pixel, minlength=num_pixels)
-    s1 = np.bincount(sample_pixel, weights=y, minlength=num_pixels)
-    s2 = np.bincount(sample_pixel, weights=y * y, minlength=num_pixels)
+    s1 = pixel_sum(sample_pixel, y, num_pixels)
+    s2 = pixel_sum(sample_pixel, y * y, num_pixels)
     return tsallis_coherence(n, s1, s2)
 
 
