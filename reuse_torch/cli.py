@@ -32,7 +32,7 @@ from .errors import InputError
 
 #: flags every ``render`` takes, whatever the method
 COMMON_RENDER_FLAGS = ("--method", "--seed", "--width", "--height", "--out", "--name", "--quiet", "--plugin",
-                       "--threads", "--reference", "--help")
+                       "--threads", "--reference", "--yes", "--help")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -147,6 +147,8 @@ def build_parser(method=None) -> argparse.ArgumentParser:
 
 
 def _common_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--yes", "-y", action="store_true",
+                   help="go ahead with work the size checks would refuse (memory, very large sweeps)")
     p.add_argument("--quiet", "-q", action="count", default=0,
                    help="no progress bar and no summary; twice: not even the paths written")
     p.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
@@ -234,6 +236,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .io import save_image
     from .progress import Progress
     from .provenance import git_revision
+    from .resources import check_memory
     from .scene import get_scene
     from .tracer import Tracer
 
@@ -250,6 +253,9 @@ def cmd_render(args: argparse.Namespace) -> int:
         if v is not None and not 1 <= v <= 1 << 14:
             raise InputError(None, flag, f"must be in [1, 16384], got {v}")
     scene = get_scene(args.scene, args.width, args.height)
+    check_memory(method.estimate_memory(params, scene.camera.num_pixels),
+                 f"{method.name} at {scene.camera.width}x{scene.camera.height} ({method.stem(params)})",
+                 None, None, allow=args.yes)
     reference = _read_reference(args.reference, scene) if args.reference else None
     stem = args.name or f"{scene.name}_{method.name}_{method.stem(params)}_s{args.seed}"
     out = Path(args.out) / stem
@@ -310,11 +316,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
     from .harness import load_config, run_experiment, write_report
+    from .harness.config import check_resources
     from .plugins import load_plugins
 
     load_plugins(args.plugin)
     _set_threads(args.threads)
-    exp = load_config(args.config, quick=args.quick).with_executor(args.executor, args.workers)
+    exp = load_config(args.config, quick=args.quick, allow_large=args.yes).with_executor(args.executor, args.workers)
+    check_resources(exp, args.yes)
+    for note in exp.notes:
+        print(f"reuse-torch: note: {note}", file=sys.stderr)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(None, "--out", f"{out} is not a directory")

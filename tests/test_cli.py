@@ -48,6 +48,12 @@ def test_render_ilfr_and_adaptive(tmp_path):
     (["render", "cornell_box", "--method", "adaptive", "--mbar2", "1e12"], "--mbar2"),
     (["render", "cornell_box", "--method", "adaptive", "--sampler", "oracle"], "oracle"),
     (["render", "cornell_box", "--method", "ilfr", "--mp", "99999999"], "--mp"),
+    (["render", "cornell_box", "--width", "16000", "--height", "16000"], "needs about"),
+    (["render", "cornell_box", "--width", "100000"], "--width"),
+    (["render", "cornell_box", "--method", "ilfr", "--mp", "60000"], "needs about"),
+    (["render", "cornell_box", "--method", "adaptive", "--rounds", "100000"], "--rounds"),
+    (["render", "cornell_box", "--method", "adaptive", "--sampler", "{type: contrast, thresholds: [a, b, c]}"],
+     "--sampler (thresholds)"),
 ])
 def test_bad_input_is_one_line_naming_the_field(argv, needle, tmp_path, capsys):
     assert main(argv + ["--out", str(tmp_path), "--quiet"]) == 2

@@ -204,13 +204,18 @@ def test_interrupt_and_resume_gives_the_same_csv(small_local, tmp_path):
     run_paths(exp_dir, unfinished[0])[0].write_text('{"run_id": "trunc')
     run_paths(exp_dir, unfinished[1])[1].write_bytes(b"half an exr")
     run_paths(exp_dir, seen[0])[1].unlink()  # a finished run that lost its image is run again
+    exr = run_paths(exp_dir, seen[1])[1]
+    exr.write_bytes(exr.read_bytes()[:200])  # a finished run whose image was truncated is run again
+    stale = exp_dir / "runs" / ".x.pid999999.abcd.exr"  # a temp file of a writer that is gone
+    stale.write_bytes(b"partial")
 
     assert run_cli(cfg, "--out", tmp_path, "--quiet") == 0
     a, b = read_csv(full_dir / "results.csv"), read_csv(exp_dir / "results.csv")
     assert [r["run_id"] for r in b] == sorted(all_ids)  # every run once, no duplicates
     assert without(a, "time_s") == without(b, "time_s")
     kept = {r["run_id"]: r["time_s"] for r in b}
-    assert all(json.loads(run_paths(exp_dir, i)[0].read_text())["time_s"] == float(kept[i]) for i in seen[1:])
+    assert all(json.loads(run_paths(exp_dir, i)[0].read_text())["time_s"] == float(kept[i]) for i in seen[2:])
+    assert not stale.exists()
     first = (exp_dir / "results.csv").read_bytes()
     summary = run_experiment(exp, tmp_path, progress=False)
     write_report(exp, tmp_path)
@@ -239,6 +244,49 @@ def test_cli_terminated_and_resumed(tmp_path):
     assert res.returncode == 0, res.stderr
     rows = read_csv(out / "small" / "results.csv")
     assert len(rows) == 15 and len({r["run_id"] for r in rows}) == 15 and {r["status"] for r in rows} == {"ok"}
+
+
+def _children(pid: int) -> list[int]:
+    """Pids of the processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_pool_workers_die_with_a_killed_parent(tmp_path):
+    """kill -9 of `reuse-torch run` leaves no worker (and no resource tracker) behind."""
+    doc = dict(SMALL, seeds=4, executor={"type": "local", "workers": 2})
+    cfg = write_config(tmp_path / "small.yaml", doc)
+    cmd = [sys.executable, "-m", "reuse_torch.cli", "run", str(cfg), "--out", str(tmp_path / "r"), "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    kids: list[int] = []
+    while time.time() < deadline and proc.poll() is None and len(kids) < 3:  # 2 workers + the resource tracker
+        time.sleep(0.1)
+        kids = _children(proc.pid)
+    assert len(kids) >= 2, kids
+    proc.kill()
+    proc.wait(timeout=10)
+    deadline = time.time() + 90  # a worker still importing its modules notices once it runs its initializer
+    alive = kids
+    while time.time() < deadline and alive:
+        time.sleep(0.2)
+        alive = [k for k in kids if Path(f"/proc/{k}").exists() and "zombie" not in _state(k)]
+    assert not alive, f"still running after the parent was killed: {alive}"
+
+
+def _state(pid: int) -> str:
+    try:
+        return {"Z": "zombie", "X": "dead"}.get(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0], "")
+    except OSError:
+        return "dead"
 
 
 # --------------------------------------------------------------------------- failures and stage-1 sharing
@@ -361,6 +409,20 @@ BAD = [
     ("quick value", {"quick": {"n": -1}}, "quick.n", ">= 1"),
     ("duplicate point", {"runs": [{"method": "ilfr", "mp": [1, 1]}]}, "runs[0]", "repeats"),
     ("oracle sampler", {"runs": [{"method": "adaptive", "sampler": "oracle"}]}, "runs[0].sampler", "oracle_variance"),
+    ("too many runs", {"seeds": 50, "runs": [{"method": "path", "spp": list(range(1, 51))}]}, "runs", "pass --yes"),
+    ("a sweep too large to expand", {"runs": [{"method": "path", "spp": list(range(1, 1001)),
+                                               "rr_depth": list(range(1, 1001))}]}, "runs", "split the experiment"),
+    ("not enough memory", {"resolution": [16384, 16384], "runs": [{"method": "ilfr", "mp": 64}]}, "runs[0]",
+     "needs about"),
+    ("cap below floor", {"runs": [{"method": "adaptive", "cap": 2, "floor": 3}]}, "runs[0]", "must be >= floor"),
+    ("unknown metric", {"metrics": ["rmse", "psnrr"]}, "metrics", "unknown metric 'psnrr'"),
+    ("missing plugin", {"plugins": ["nothere.py"]}, "plugins[0]", "plugin file not found"),
+    ("infinite sampler parameter", {"runs": [{"method": "adaptive", "sampler": {"type": "sure", "smooth_sigma": ".inf"}}]},
+     "runs[0].sampler.smooth_sigma", "number"),
+    ("tiny thresholds", {"runs": [{"method": "adaptive", "sampler": {"type": "contrast", "thresholds": [1e-320] * 3}}]},
+     "runs[0].sampler.thresholds", "in [1e-6, 1e6]"),
+    ("huge scales", {"runs": [{"method": "adaptive", "sampler": {"type": "sure", "scales": [1.0e9]}}]},
+     "runs[0].sampler.scales", "sigma_s in [0, 16]"),
 ]
 
 

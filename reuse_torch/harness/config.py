@@ -88,6 +88,9 @@ GROUP_META_KEYS = ("method", "sweep")
 METRIC_BASES = ("rmse", "relmse", "mse")
 METRIC_NAMES = tuple(f"{m}{s}" for s in ("", "_indirect") for m in METRIC_BASES)
 DEFAULT_METRICS = ("rmse", "relmse")
+#: runs an experiment may have without ``--yes`` / ``allow_large``, and at all
+MAX_RUNS_UNCONFIRMED = 2000
+MAX_RUNS = 200_000
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
 
@@ -262,6 +265,16 @@ class Experiment:
             out += [k for k in m.Params.field_names() if k in wanted and k not in out and k in p.params]
         return tuple(out)
 
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """Things worth telling the user before running (not errors)."""
+        cores = os.cpu_count() or 1
+        out = []
+        if self.executor.type != "serial" and self.executor.workers > cores:
+            out.append(f"{self.source}: executor.workers: {self.executor.workers} workers on {cores} cores; every "
+                       "worker computes single-threaded, so more workers than cores add memory, not speed")
+        return tuple(out)
+
     def with_executor(self, type: str | None = None, workers: int | None = None) -> "Experiment":
         """A copy with the executor type and/or worker count replaced (CLI flags)."""
         ex = self.executor
@@ -273,13 +286,17 @@ class Experiment:
 
 
 # --------------------------------------------------------------------------- loading
-def load_config(path: str | os.PathLike, quick: bool = False) -> Experiment:
+def load_config(path: str | os.PathLike, quick: bool = False, allow_large: bool = False) -> Experiment:
     """Read and validate an experiment config; with ``quick`` apply its ``quick:`` section.
 
     The plugins are imported, the scene is loaded once (file and meshes
     checked), the samplers are built and the methods looked up, so a config
     that loads will not fail for its input later. The ``quick:`` section is
-    validated either way.
+    validated either way. Sweeps are counted before they are expanded: more
+    than ``MAX_RUNS_UNCONFIRMED`` runs need ``allow_large`` (``--yes``), more
+    than ``MAX_RUNS`` are refused; so is a point whose estimated memory, times
+    the workers running at once, exceeds what is available (``allow_large``
+    overrides).
     """
     from ..plugins import load_plugins
 
@@ -288,11 +305,26 @@ def load_config(path: str | os.PathLike, quick: bool = False) -> Experiment:
     top = _parse(ConfigFile, doc, path, "")
     plugins = tuple(load_plugins(top.plugins, path.parent, path, "plugins"))
     scene = _load_scene(path, top.scene, top.resolution)
-    full = _experiment(path, doc, top, scene, plugins, quick=False, origin={})
+    full = _experiment(path, doc, top, scene, plugins, quick=False, origin={},
+                       confirmed=allow_large or quick)
     quick_doc, origin = _quick_document(path, doc, full)
     fast = _experiment(path, quick_doc, _parse(ConfigFile, quick_doc, path, ""), scene, plugins, quick=True,
-                       origin=origin)
-    return fast if quick else full
+                       origin=origin, confirmed=allow_large or not quick)
+    exp = fast if quick else full
+    check_resources(exp, allow_large)
+    return exp
+
+
+def check_resources(exp: Experiment, allow_large: bool = False) -> None:
+    """:class:`InputError` if a point's memory estimate, times the workers running at once, exceeds what is free."""
+    from ..resources import check_memory
+
+    P = exp.resolution[0] * exp.resolution[1]
+    workers = 1 if exp.executor.type == "serial" else exp.executor.workers
+    for g, p in ((g, p) for g in exp.groups for p in exp.points if p.group == g.index):
+        m = get_method(p.method)
+        check_memory(m.estimate_memory(p.model, P), f"{p.label} at {exp.resolution[0]}x{exp.resolution[1]}",
+                     exp.source, f"runs[{g.index}]", allow=allow_large, workers=workers)
 
 
 def read_document(path: Path) -> dict:
@@ -374,7 +406,7 @@ def _quick_document(source: Path, doc: dict, full: Experiment) -> tuple[dict, di
 
 
 def _experiment(source: Path, doc: dict, top: ConfigFile, scene_info, plugins: tuple[str, ...], quick: bool,
-                origin: dict) -> Experiment:
+                origin: dict, confirmed: bool = False) -> Experiment:
     where = lambda key: origin.get(key, key)  # noqa: E731  the field an error names
     scene, scene_path, scene_key = scene_info
     name = top.name or source.stem
@@ -387,6 +419,7 @@ def _experiment(source: Path, doc: dict, top: ConfigFile, scene_info, plugins: t
                          f"the reference seed {reference.seed} is also a run seed; the errors would be correlated")
     executor = _parse(ExecutorSpec, top.executor or {}, source, where("executor"))
     groups = tuple(_group(source, g, i, origin) for i, g in enumerate(top.runs))
+    _check_run_count(source, groups, len(top.seeds), confirmed, "quick." if quick else "")
     points: list[Point] = []
     seen: dict[str, str] = {}
     for g in groups:
@@ -401,6 +434,28 @@ def _experiment(source: Path, doc: dict, top: ConfigFile, scene_info, plugins: t
             points.append(p)
     return Experiment(f"{name}_quick" if quick else name, source, top.scene, scene_path, scene_key, resolution,
                       top.seeds, reference, tuple(top.metrics), executor, groups, tuple(points), quick, plugins, doc)
+
+
+def _run_count(g: RunGroup) -> int:
+    lengths = [len(v) for v in g.values.values()]
+    if g.sweep == "zip":
+        return max(lengths, default=1)
+    n = 1
+    for k in lengths:
+        n *= k
+    return n
+
+
+def _check_run_count(source: Path, groups: tuple[RunGroup, ...], seeds: int, confirmed: bool, where: str) -> None:
+    """Refuse a sweep too large to expand, and one larger than MAX_RUNS_UNCONFIRMED unless confirmed."""
+    points = sum(_run_count(g) for g in groups)
+    runs = points * seeds
+    if runs > MAX_RUNS:
+        raise InputError(source, f"{where}runs", f"{points} points x {seeds} seeds = {runs} runs; at most {MAX_RUNS} "
+                                                 "are allowed: split the experiment")
+    if runs > MAX_RUNS_UNCONFIRMED and not confirmed:
+        raise InputError(source, f"{where}runs", f"{points} points x {seeds} seeds = {runs} runs; pass --yes to run "
+                                                 f"more than {MAX_RUNS_UNCONFIRMED}")
 
 
 def _reference(source: Path, v: dict | None, f: str) -> ReferenceSpec:

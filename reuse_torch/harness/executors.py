@@ -29,6 +29,7 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
@@ -49,10 +50,30 @@ def single_thread_settings() -> None:
     numba.set_num_threads(1)
 
 
-def _init_local_worker() -> None:
+def _init_local_worker(parent: int) -> None:
     # Ctrl-C reaches the whole process group: the client handles it and stops the pool
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(parent)
     single_thread_settings()
+
+
+def exit_with_parent(parent: int, poll_s: float = 0.5) -> None:
+    """End this worker process as soon as its parent is gone (killed with SIGKILL, say).
+
+    A daemon thread polls the parent's pid: an orphan is re-parented, so its
+    ``getppid()`` changes. ``parent`` comes from the parent itself (it may
+    already be gone when the worker starts). Without this, a killed
+    ``reuse-torch run`` would leave its pool workers (and the resource
+    tracker, which waits for their pipes to close) running forever.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 @contextlib.contextmanager
@@ -102,7 +123,7 @@ class LocalExecutor:
 
     def __enter__(self) -> "LocalExecutor":
         self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_init_local_worker)
+                                         initializer=_init_local_worker, initargs=(os.getpid(),))
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

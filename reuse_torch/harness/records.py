@@ -60,9 +60,22 @@ def load_record(exp_dir: Path, run_id: str) -> dict | None:
 
 
 def is_finished(exp_dir: Path, run_id: str) -> bool:
-    """A finished run: its JSON says ok and its EXR exists."""
+    """A finished run: its JSON says ok and its EXR reads back with the layers the record lists.
+
+    A damaged EXR (truncated by a full disk, edited by hand) makes the run
+    unfinished, so a rerun renders it again rather than failing on it.
+    """
+    from ..io import read_exr
+
     rec = load_record(exp_dir, run_id)
-    return rec is not None and rec.get("status") == "ok" and run_paths(exp_dir, run_id)[1].is_file()
+    exr = run_paths(exp_dir, run_id)[1]
+    if rec is None or rec.get("status") != "ok" or not exr.is_file():
+        return False
+    try:
+        layers, _ = read_exr(exr)
+    except Exception:  # noqa: BLE001  (any failure to read is damage)
+        return False
+    return set(rec.get("layers") or []) <= set(layers)
 
 
 @dataclass

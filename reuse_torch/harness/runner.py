@@ -18,7 +18,8 @@ from pathlib import Path
 from ..errors import InputError
 from .config import Experiment
 from .records import Reference, is_finished, load_reference, refresh_metrics, write_reference, write_run
-from .runs import RUNS_DIR, expand_runs
+from ..io import remove_stale_temp_files
+from .runs import RUNS_DIR, expand_runs, reference_path
 from .tasks import TaskResult, build_tasks, error_text, execute_task, reference_task
 
 
@@ -59,6 +60,8 @@ def run_experiment(
     out_root = Path(out_root)
     exp_dir = out_root / exp.name
     (exp_dir / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    for d in (exp_dir / RUNS_DIR, reference_path(exp, out_root).parent):
+        remove_stale_temp_files(d)  # left by a killed job; a live writer's are kept
     runs = expand_runs(exp)
     by_id = {r.run_id: r for r in runs}
     finished = {r.run_id for r in runs if is_finished(exp_dir, r.run_id)}

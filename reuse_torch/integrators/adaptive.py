@@ -36,8 +36,8 @@ from ..scene.scene import Scene
 from ..tracer import Tracer
 from .base import Method, register_method
 from .ilfr import (
-    Disks, IndirectSamples, ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter, sample_indirect,
-    sample_variance,
+    Disks, IndirectSamples, ilfr_memory, ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter,
+    sample_indirect, sample_variance,
 )
 
 class AdaptiveParams(Parameters):
@@ -52,7 +52,7 @@ class AdaptiveParams(Parameters):
     mbar2: Rate = Field(7.0, description="Mbar_2, mean stage-2 samples per pixel (the budget is Mbar_2 x P)")
     n2: Count = Field(512, description="N_2, final reconstruction rays per pixel")
     pool: bool = Field(True, description="pool the stage-1 samples into the final reconstruction")
-    rounds: Count = Field(1, description="stage-2 rounds, rescoring between them")
+    rounds: int = Field(1, ge=1, le=64, description="stage-2 rounds, rescoring between them (at most 64)")
     cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
     floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
     recursive_passes: NonNegative = Field(0, description="recursive filtering passes before the final reconstruction")
@@ -63,9 +63,16 @@ class AdaptiveParams(Parameters):
         return SamplerChoice.of(v)
 
     @model_validator(mode="after")
-    def _cap_floor(self):
+    def _feasible(self):
+        """The budget Mbar_2 P must fit between the floors and the caps of every round."""
         if self.cap is not None and self.cap < self.floor:
             raise ValueError(f"cap ({self.cap}) must be >= floor ({self.floor})")
+        if self.floor * self.rounds > self.mbar2:
+            raise ValueError(f"floor ({self.floor}) x rounds ({self.rounds}) exceeds mbar2 ({self.mbar2:g}): "
+                             "the budget cannot give every pixel its floor in every round")
+        if self.cap is not None and self.cap * self.rounds < self.mbar2:
+            raise ValueError(f"cap ({self.cap}) x rounds ({self.rounds}) is below mbar2 ({self.mbar2:g}): "
+                             "the budget does not fit under the caps")
         return self
 
 
@@ -342,6 +349,12 @@ class Adaptive(Method):
                    for p in params]
         progress.plan(("stage 1", P * p0.m1, 4.0), ("heuristic", P * p0.n1 if needs & RECONSTRUCTION_FIELDS else 0),
                       *(stage for run in per_run for stage in run))
+
+    def estimate_memory(self, params: AdaptiveParams, num_pixels: int) -> int:
+        needs = params.sampler.build().needs
+        kept = params.n1 if "matrices" in needs else 0
+        disks = int(num_pixels * (params.m1 + params.mbar2))
+        return ilfr_memory(disks, num_pixels, 16 if params.recursive_passes else 0, matrix_rays=kept)
 
     def stem(self, params: AdaptiveParams) -> str:
         return f"{params.sampler.label}_m{params.m1}n{params.n1}_mbar{params.mbar2:g}_n{params.n2}"

@@ -98,6 +98,10 @@ class Method:
         v = metadata.get("samples_spent")
         return None if v is None else int(v)
 
+    def estimate_memory(self, params: Parameters, num_pixels: int) -> int:
+        """Peak bytes a render of ``num_pixels`` pixels needs (coarse; 0: unknown). See :mod:`reuse_torch.resources`."""
+        return 0
+
     def preview_params(self, params: Parameters) -> Parameters:
         """``params`` with :attr:`preview` applied: the same kernels, a tiny amount of work."""
         return self.params(params.as_dict() | dict(self.preview)) if self.preview else params

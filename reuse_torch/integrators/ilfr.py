@@ -525,6 +525,21 @@ class Ilfr(Method):
     def summary_lines(self, render: Render) -> list[str]:
         return ilfr_summary_lines(render.metadata)
 
+    def estimate_memory(self, params: IlfrParams, num_pixels: int) -> int:
+        return ilfr_memory(num_pixels * params.mp, num_pixels, params.gather_rays if params.recursive_passes else 0)
+
+
+def ilfr_memory(disks: int, num_pixels: int, gather_rays: int = 0, matrix_rays: int = 0) -> int:
+    """Coarse peak bytes of an ILFR render (see :mod:`reuse_torch.resources`).
+
+    ~600 B per disk (samples, radii, BVH, KNN and shrink temporaries), ~300 B
+    per recursive-filtering gather ray (all in flight at once), ~250 B per
+    pixel of outputs, ~800 B per kept reuse-matrix row entry (``matrix_rays``
+    per pixel, ~12 entries each), and ~400 MB of per-chunk buffers.
+    """
+    return (600 * disks + 300 * disks * gather_rays + 250 * num_pixels + 64 * 12 * num_pixels * matrix_rays
+            + (400 << 20))
+
 
 def render_ilfr(scene: Scene, seed: int = 0, *, tracer: Tracer | None = None, progress: Progress | bool = False,
                 counts: np.ndarray | None = None, **params) -> Render:

@@ -207,6 +207,10 @@ class PathTracer(Method):
     def stem(self, params: PathParams) -> str:
         return f"{params.spp}spp"
 
+    def estimate_memory(self, params: PathParams, num_pixels: int) -> int:
+        # per pixel: 4 float64 RGB sums and the output layers; per chunk: ~1 KB per path in flight
+        return 200 * num_pixels + 1024 * (1 << 17) + (64 << 20)
+
 
 def render_path(scene: Scene, spp: int | None = None, seed: int = 0, *, tracer: Tracer | None = None,
                 progress: Progress | bool = False, rays_per_chunk: int = 1 << 17, **params) -> Render:

@@ -1,6 +1,6 @@
 """Output files: atomic writes, multi-layer EXR with metadata, PNG previews."""
 
-from .atomic import atomic_path, atomic_write, atomic_write_json, atomic_write_text
+from .atomic import atomic_path, atomic_write, atomic_write_json, atomic_write_text, remove_stale_temp_files
 from .exr import read_exr, write_exr
 from .preview import save_image, srgb_oetf, tonemap_srgb, write_false_color_png, write_png
 
@@ -9,6 +9,7 @@ __all__ = [
     "atomic_write",
     "atomic_write_json",
     "atomic_write_text",
+    "remove_stale_temp_files",
     "read_exr",
     "write_exr",
     "save_image",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,13 +27,44 @@ def _default_mode() -> int:
 
 
 _DEFAULT_MODE = _default_mode()
+#: temp files carry the writer's pid (``.<stem>.pid<pid>.<random><suffix>``), so stale ones can be told apart
+TEMP_TAG = "pid"
+_TEMP_RE = re.compile(rf"^\..*\.{TEMP_TAG}(\d+)\.[^.]+(\.[^.]+)?$")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def remove_stale_temp_files(directory: str | os.PathLike) -> list[Path]:
+    """Delete temp files in ``directory`` left by writers that no longer run (e.g. a SIGKILLed job); return them.
+
+    A temp file of a live process (another job writing right now) is kept.
+    """
+    d = Path(directory)
+    removed = []
+    if not d.is_dir():
+        return removed
+    for p in d.iterdir():
+        m = _TEMP_RE.match(p.name)
+        if m and p.is_file() and not _alive(int(m.group(1))):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                removed.append(p)
+    return removed
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temp path next to ``path``; on success ``os.replace`` it onto ``path``.
 
-    The temp path has the same suffix as ``path`` (``.out.exr`` -> ``.out.<random>.exr``).
+    The temp path has the same suffix as ``path`` (``out.exr`` -> ``.out.pid<pid>.<random>.exr``).
     Missing parent directories are created. If the body raises, the temp file is
     removed and ``path`` is left untouched. The new file gets the old file's
     permission bits if it existed, else ``0o666 & ~umask``.
@@ -44,7 +76,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.{TEMP_TAG}{os.getpid()}.", suffix=path.suffix)
     os.close(fd)
     tmp = Path(tmp_name)
     try:

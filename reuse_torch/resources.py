@@ -1,0 +1,49 @@
+"""Bounded work: estimate what a render or an experiment needs before starting, and refuse the impossible.
+
+Methods estimate their peak memory from their parameters and the pixel
+count (:meth:`~reuse_torch.integrators.base.Method.estimate_memory`); the CLI
+and the config loader compare it with the memory available and refuse, in
+one line that says what would be needed, unless told to go ahead (``--yes``).
+The estimates are deliberately coarse (within ~2x): their job is to stop a
+240 GB allocation before it starts, not to budget the last megabyte.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .errors import InputError
+
+#: refuse a job whose estimate exceeds this fraction of the available memory
+MEMORY_FRACTION = 0.9
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new job (Linux MemAvailable; else physical memory)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62  # unknown: do not refuse
+
+
+def gigabytes(n: float) -> str:
+    return f"{n / 2**30:.1f} GB" if n >= 2**28 else f"{n / 2**20:.0f} MB"
+
+
+def check_memory(need: int, what: str, source: str | Path | None, field: str | None, allow: bool = False,
+                 workers: int = 1) -> None:
+    """:class:`InputError` if ``need`` bytes (per worker, ``workers`` at once) exceed the available memory."""
+    have = available_memory()
+    total = need * max(1, workers)
+    if total > MEMORY_FRACTION * have and not allow:
+        per = f" ({workers} workers x {gigabytes(need)})" if workers > 1 else ""
+        raise InputError(source, field, f"{what} needs about {gigabytes(total)} of memory{per}, "
+                                        f"{gigabytes(have)} is available; lower the resolution or rates, "
+                                        "or pass --yes to try anyway")
