@@ -16,6 +16,8 @@ with the allowed keys listed for an unknown one.
 
 from __future__ import annotations
 
+import difflib
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Annotated, Any
@@ -100,13 +102,50 @@ def _bound_text(ctx: Mapping[str, Any] | None) -> str:
     return " and ".join(f"{ops[k]} {ctx[k]}" for k in ops if ctx and k in ctx)
 
 
-def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: str = "", noun: str = "key") -> str:
-    """One pydantic error (an item of ``ValidationError.errors()``) as a sentence of ours."""
+def suggestion(key: Any, allowed: Iterable[str]) -> str:
+    """`` (did you mean 'albedo'?)`` for a misspelt ``key``, or ``""``.
+
+    A prefix either way counts (``fov`` -> ``fov_y_deg``, ``albedos`` -> ``albedo``),
+    then the closest match by :func:`difflib.get_close_matches`.
+    """
+    allowed, k = list(allowed), str(key).lower()
+    close = [a for a in allowed if k and (k.startswith(a.lower()) or a.lower().startswith(k))]
+    close = close or difflib.get_close_matches(str(key), allowed, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+_EXPONENT_WITHOUT_POINT = re.compile(r"\s*[-+]?\d+[eE][-+]?\d+\s*")
+
+
+def number_hint(v: Any) -> str:
+    """Why a string that was meant as a number is one: `` (remove the quotes)``, or ``""``.
+
+    YAML 1.1 (PyYAML) reads ``1e3`` as a string: a float needs a decimal point (``1.0e3``).
+    """
+    if not isinstance(v, str):
+        return ""
+    if _EXPONENT_WITHOUT_POINT.fullmatch(v):
+        return " (YAML reads exponents without a decimal point as strings: write 1.0e3, not 1e3)"
+    try:
+        float(v)
+    except ValueError:
+        return ""
+    return " (remove the quotes)"
+
+
+def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: str = "", noun: str = "key",
+                   hints: bool = False) -> str:
+    """One pydantic error (an item of ``ValidationError.errors()``) as a sentence of ours.
+
+    With ``hints``, an unknown key gets a "did you mean" (:func:`suggestion`)
+    and a number given as a string says why it is one (:func:`number_hint`).
+    """
     t, v, ctx = err["type"], err.get("input"), err.get("ctx") or {}
+    hint = number_hint(v) if hints else ""
     if t == "extra_forbidden":
         key = err["loc"][-1] if err["loc"] else v
         allowed = list(allowed)
-        return (f"unknown {noun} '{key}'{f' for {where}' if where else ''}; "
+        return (f"unknown {noun} '{key}'{suggestion(key, allowed) if hints else ''}{f' for {where}' if where else ''}; "
                 f"allowed: {', '.join(allowed) if allowed else 'none (it takes no parameters)'}")
     if t == "missing":
         return "required, but missing"
@@ -116,11 +155,11 @@ def describe_error(err: Mapping[str, Any], allowed: Iterable[str] = (), where: s
         n = ctx.get("min_length") if t == "too_short" else ctx.get("max_length")
         return f"expected {'at least' if t == 'too_short' else 'at most'} {n} item(s), got {kind(v)}"
     if t in ("int_type", "int_from_float", "int_parsing"):
-        return f"expected an integer, got {kind(v)}"
+        return f"expected an integer, got {kind(v)}{hint}"
     if t in ("bool_type", "bool_parsing"):
         return f"expected true or false, got {kind(v)}"
     if t in ("float_type", "float_parsing"):
-        return f"expected a number, got {kind(v)}"
+        return f"expected a number, got {kind(v)}{hint}"
     if t == "finite_number":
         return f"expected a finite number, got {kind(v)}"
     if t in ("string_type",):
@@ -150,16 +189,18 @@ def field_path(prefix: str, loc: Iterable[Any]) -> str:
 
 
 def input_error(e: ValidationError, source: str | Path | None, prefix: str = "", allowed: Iterable[str] = (),
-                what: str = "", noun: str = "key", model: type[BaseModel] | None = None) -> InputError:
+                what: str = "", noun: str = "key", model: type[BaseModel] | None = None,
+                hints: bool = False) -> InputError:
     """The first error of ``e`` as an :class:`InputError` located at ``source``: ``prefix`` + its location.
 
     A validator that raised an :class:`InputError` itself (a nested spec, such
     as a sampler's own parameters) keeps its finer location: an error at
     field ``sampler.thresholds`` raised while validating ``runs[0].sampler``
-    is reported at ``runs[0].sampler.thresholds``.
+    is reported at ``runs[0].sampler.thresholds``. ``hints`` as in :func:`describe_error`.
     """
     err = e.errors(include_url=False)[0]
-    return _located(err, source, prefix, list(err["loc"]), allowed, what or prefix or "the top level", noun, model)
+    return _located(err, source, prefix, list(err["loc"]), allowed, what or prefix or "the top level", noun, model,
+                    hints)
 
 
 def relocate(e: ValidationError, source: str | Path | None, field: str, skip: int = 1) -> InputError:
@@ -172,7 +213,7 @@ def relocate(e: ValidationError, source: str | Path | None, field: str, skip: in
     return _located(err, source, field, list(err["loc"])[skip:], (), field, "key", None)
 
 
-def _located(err, source, prefix, loc, allowed, where, noun, model) -> InputError:
+def _located(err, source, prefix, loc, allowed, where, noun, model, hints=False) -> InputError:
     inner = (err.get("ctx") or {}).get("error")
     if isinstance(inner, InputError):
         # a nested spec's own error (e.g. a sampler parameter): keep its finer location below the field
@@ -180,7 +221,7 @@ def _located(err, source, prefix, loc, allowed, where, noun, model) -> InputErro
         loc = loc + ([sub] if sub else [])
         return InputError(source if inner.source is None else inner.source, field_path(prefix, loc) or None,
                           inner.message)
-    message = describe_error(err, allowed, where=where, noun=noun)
+    message = describe_error(err, allowed, where=where, noun=noun, hints=hints)
     if err["type"] == "missing" and model is not None and loc and loc[-1] in model.model_fields:
         description = model.model_fields[loc[-1]].description
         message = f"required: {description}" if description else message
