@@ -2,6 +2,11 @@
 
 Rays go through ``pixel + jitter`` with the jitter uniform in [0, 1)^2, i.e. a
 box pixel filter (pbrt-v4 section 5.4 with a box filter of radius 0.5).
+
+The camera's checks are scale-free: every tolerance is relative to the
+camera's own vectors, so a camera is valid (or not) whatever the unit of
+length. The bounds that float32 ray tracing sets on coordinates are the
+scene's (:data:`reuse_torch.scene.scene.MAX_COORDINATE`).
 """
 
 from __future__ import annotations
@@ -13,6 +18,34 @@ import numpy as np
 import torch
 
 from .errors import SceneError
+from .params import kind
+
+#: the largest image side in pixels (a width or height above it is a typo, not a render)
+MAX_RESOLUTION = 16384
+#: target and origin closer than this times their size give no view direction
+SAME_POINT_RTOL = 1e-12
+#: up closer to the view direction than this (sine of the angle) gives no image orientation
+PARALLEL_SIN = 1e-6
+
+
+def resolution_problem(v) -> str | None:
+    """Why ``v`` is not a valid image width or height (a positive integer <= MAX_RESOLUTION), or None."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        return f"expected a positive integer, got {kind(v)}"
+    if v < 1:
+        return f"expected a positive integer, got {v}"
+    if v > MAX_RESOLUTION:
+        return f"must be <= {MAX_RESOLUTION} pixels, got {v}"
+    return None
+
+
+def unit(v: np.ndarray) -> np.ndarray | None:
+    """``v / |v|`` computed without over- or underflow of ``|v|^2`` (any finite scale), None for zero."""
+    m = float(np.max(np.abs(v)))
+    if m == 0.0 or not math.isfinite(m):
+        return None
+    w = v / m
+    return w / np.linalg.norm(w)
 
 
 @dataclass(frozen=True)
@@ -25,28 +58,45 @@ class Camera:
     height: int
 
     def validate(self, source: str = "<builtin>") -> "Camera":
-        """Raise :class:`SceneError` naming the field for a degenerate camera."""
+        """Raise :class:`SceneError` naming the field for a degenerate camera.
+
+        Scale-free: ``target`` equals ``origin`` when ``|target - origin| <=
+        SAME_POINT_RTOL * max(|origin|, |target|)`` (so a camera 1e-30 or 1e30
+        across is as valid as one 1 across), and ``up`` is parallel to the view
+        direction when the sine of their angle is below ``PARALLEL_SIN``.
+        """
         o, t, u = (np.asarray(x, np.float64) for x in (self.origin, self.target, self.up))
         for name, v in (("origin", o), ("target", t), ("up", u)):
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise SceneError(source, f"camera.{name}", "expected 3 finite numbers")
-        fwd = t - o
-        if np.linalg.norm(fwd) <= 1e-12 * max(1.0, np.linalg.norm(o)):
-            raise SceneError(source, "camera.target", "target equals origin: no view direction")
-        if np.linalg.norm(u) == 0:
+        size = max(float(np.max(np.abs(o))), float(np.max(np.abs(t))))
+        o_s, t_s = (o / size, t / size) if size > 0 else (o, t)  # in units of the camera's size: no overflow
+        fwd = t_s - o_s
+        if size == 0 or np.linalg.norm(fwd) <= SAME_POINT_RTOL * max(np.linalg.norm(o_s), np.linalg.norm(t_s)):
+            raise SceneError(source, "camera.target",
+                             f"target equals origin (to a relative {SAME_POINT_RTOL:g}): no view direction")
+        if not np.any(u != 0):
             raise SceneError(source, "camera.up", "up is the zero vector")
-        sin = np.linalg.norm(np.cross(fwd / np.linalg.norm(fwd), u / np.linalg.norm(u)))
-        if sin < 1e-6:
+        sin = np.linalg.norm(np.cross(unit(fwd), unit(u)))
+        if sin < PARALLEL_SIN:
             raise SceneError(source, "camera.up", "up is parallel to the view direction")
+        if isinstance(self.fov_y_deg, bool) or not isinstance(self.fov_y_deg, (int, float, np.floating, np.integer)):
+            raise SceneError(source, "camera.fov_y_deg", f"expected a number, got {kind(self.fov_y_deg)}")
         if not (math.isfinite(self.fov_y_deg) and 0.0 < self.fov_y_deg < 180.0):
-            raise SceneError(source, "camera.fov_y_deg", f"must be in (0, 180), got {self.fov_y_deg}")
+            raise SceneError(source, "camera.fov_y_deg", f"must be in (0, 180) degrees, got {self.fov_y_deg}")
         for name in ("width", "height"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                raise SceneError(source, f"camera.{name}", f"must be a positive integer, got {v!r}")
+            problem = resolution_problem(getattr(self, name))
+            if problem:
+                raise SceneError(source, f"camera.{name}", problem)
         return self
 
     def with_resolution(self, width: int, height: int) -> "Camera":
+        """The same camera with another image size; :class:`SceneError` at ``camera.width (override)``
+        (or height) for a size that is not a positive integer <= MAX_RESOLUTION."""
+        for name, v in (("width", width), ("height", height)):
+            problem = resolution_problem(v)
+            if problem:
+                raise SceneError(None, f"camera.{name} (override)", problem)
         return Camera(self.origin, self.target, self.up, self.fov_y_deg, int(width), int(height))
 
     @property
@@ -56,9 +106,9 @@ class Camera:
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Orthonormal (right, up, forward) in world space, float64."""
         o, t, u = (np.asarray(x, np.float64) for x in (self.origin, self.target, self.up))
-        fwd = (t - o) / np.linalg.norm(t - o)
-        right = np.cross(fwd, u)
-        right /= np.linalg.norm(right)
+        size = max(float(np.max(np.abs(o))), float(np.max(np.abs(t))))
+        fwd = unit(t / size - o / size)  # scale-free (see validate)
+        right = unit(np.cross(fwd, unit(u)))
         true_up = np.cross(right, fwd)
         return right, true_up, fwd
 

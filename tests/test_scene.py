@@ -576,3 +576,45 @@ def test_builtin_unknown_name():
     with pytest.raises(SceneError, match="unknown built-in scene"):
         builtin_scene("nope")
     assert math.isfinite(builtin_scene("boxes_room", 8, 8).diagonal)
+
+
+# -- camera checks are scale-free ---------------------------------------------------------------
+from reuse_torch.camera import Camera  # noqa: E402
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1e-12, 1.0, 1e12, 1e30])
+def test_camera_valid_at_any_scale(scale):
+    cam = Camera((0.0, 0.2 * scale, 0.8 * scale), (0.1 * scale, 0.0, -scale), (0.0, 1.0, 0.0), 45.0, 8, 6)
+    assert cam.validate() is cam
+    # the same frame (and rays) as at scale 1: nothing underflows or overflows
+    ref = Camera((0.0, 0.2, 0.8), (0.1, 0.0, -1.0), (0.0, 1.0, 0.0), 45.0, 8, 6)
+    for a, b in zip(cam.frame(), ref.frame()):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    pixel = torch.arange(48)
+    jitter = torch.full((48, 2), 0.5, dtype=torch.float64)
+    np.testing.assert_allclose(cam.generate_rays(pixel, jitter)[1], ref.generate_rays(pixel, jitter)[1], rtol=1e-12)
+    # a camera at a point of the scene's own size, looking at the world origin: also fine
+    Camera((scale, scale, scale), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, 8, 6).validate()
+    Camera((0.0, 0.0, 0.0), (0.0, 0.0, -scale), (0.0, scale, 0.0), 45.0, 8, 6).validate()  # up of any length
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1.0, 1e30])
+def test_degenerate_camera_rejected_at_any_scale(scale):
+    o = (0.3 * scale, 0.2 * scale, 0.8 * scale)
+    same = Camera(o, o, (0.0, 1.0, 0.0), 45.0, 8, 6)
+    with pytest.raises(SceneError, match=r"camera\.target: target equals origin"):
+        same.validate("s.yaml")
+    nearly = Camera(o, tuple(c * (1 + 1e-15) for c in o), (0.0, 1.0, 0.0), 45.0, 8, 6)
+    with pytest.raises(SceneError, match="target equals origin"):
+        nearly.validate()
+    for up in ((0.0, 0.0, -scale), (0.0, 0.0, 1e-300), (0.0, 1e-9, -1.0)):  # along the view direction
+        with pytest.raises(SceneError, match=r"camera\.up: up is parallel"):
+            Camera((0.0, 0.0, scale), (0.0, 0.0, -scale), up, 45.0, 8, 6).validate()
+    with pytest.raises(SceneError, match="up is the zero vector"):
+        Camera((0.0, 0.0, scale), (0.0, 0.0, -scale), (0.0, 0.0, 0.0), 45.0, 8, 6).validate()
+
+
+def test_camera_at_the_world_origin_looking_at_itself():
+    with pytest.raises(SceneError, match="target equals origin"):
+        Camera((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, 8, 6).validate()
+
