@@ -218,6 +218,21 @@ def _raw(text):
     return lambda doc, d: text
 
 
+def _moved_meshes(scale: float, offset: float = 0.0):
+    """A case that writes both meshes (and places the camera) scaled by ``scale`` and moved by ``offset``."""
+
+    def f(doc, d):
+        box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+        write_obj_text(d / "meshes" / "small_box.obj", box.vertices * scale + offset, box.faces)  # exact digits
+        write_obj_text(d / "meshes" / "small_light.obj", LIGHT_V * scale + offset, LIGHT_F)
+        doc["meshes"][0]["file"], doc["meshes"][1]["file"] = "meshes/small_box.obj", "meshes/small_light.obj"
+        for key in ("origin", "target"):
+            doc["camera"][key] = [c * scale + offset for c in doc["camera"][key]]
+        return doc
+
+    return f
+
+
 TRI = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
 BAD_CASES = {
     # files
@@ -289,10 +304,21 @@ BAD_CASES = {
     "mesh file not a string": (_set("meshes", 0, "file", 7), "meshes[0].file", "string"),
     "mesh name not a string": (_set("meshes", 0, "name", 7), "meshes[0].name", "string"),
     "scene name not a string": (_set("name", ["a"]), "name", "string"),
+    "scene name with a slash": (_set("name", "rooms/a"), "name", "it contains '/'"),
+    "scene name climbing up": (_set("name", "../a"), "name", "it starts with '.'"),
+    "scene name dot dot": (_set("name", ".."), "name", "not starting with '.'"),
+    "scene name hidden": (_set("name", ".room"), "name", "it starts with '.'"),
+    "scene name with a space": (_set("name", "my room"), "name", "it contains ' '"),
+    "scene name too long": (_set("name", "r" * 65), "name", "longer than 64 characters"),
+    "scene name not ascii": (_set("name", "salle_à_manger"), "name", "it contains 'à'"),
+    "width too large": (_set("camera", "width", 20000), "camera.width", "<= 16384"),
     # values
     "albedo above 1": (_set("meshes", 0, "albedo", [0.5, 1.2, 0.5]), "meshes[0].albedo", "[0, 1]"),
     "albedo negative": (_set("meshes", 0, "albedo", [0.5, -0.1, 0.5]), "meshes[0].albedo", "[0, 1]"),
     "negative emission": (_set("meshes", 1, "emission", [1, -1, 1]), "meshes[1].emission", ">= 0"),
+    "emission too bright": (_set("meshes", 1, "emission", [1, 2.0e6, 1]), "meshes[1].emission", "<= 1e+06"),
+    "emission infinite": (_set("meshes", 1, "emission", [1, float("inf"), 1]), "meshes[1].emission[1]", "finite"),
+    "emission exponent string": (_set("meshes", 1, "emission", [1, "1e3", 1]), "meshes[1].emission[1]", "write 1.0e3"),
     "no emitter": (_delete("meshes", 1, "emission"), "emission", "no emitter"),
     "zero emission": (_set("meshes", 1, "emission", [0, 0, 0]), "emission", "no emitter"),
     "NaN vertices": (
@@ -310,6 +336,13 @@ BAD_CASES = {
         "meshes[0].vertices",
         "NaN",
     ),
+    "vertex beyond float32 tracing": (
+        _mesh_file("far.obj", lambda p: write_obj_text(p, [[0, 0, 0], [1, 0, 0], [0, 2e10, 0]], [[0, 1, 2]])),
+        "meshes[0].vertices",
+        "beyond the limit of +-1e+10",
+    ),
+    "scene too small": (_moved_meshes(1e-8), "meshes", "below the minimum of 1e-06"),
+    "scene far from the origin": (_moved_meshes(1.0, 1e5), "meshes", "move the scene to the origin"),
     "all triangles degenerate": (
         _mesh_file("flat.obj", lambda p: write_obj_text(p, [[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 0, 0]], [[0, 1, 2], [0, 1, 3]])),
         "meshes[0]",
@@ -319,6 +352,7 @@ BAD_CASES = {
     "camera target equals origin": (_set("camera", "target", [0.0, 0.0, 0.8]), "camera.target", "target equals origin"),
     "camera up parallel to view": (_set("camera", "up", [0.0, 0.0, -2.0]), "camera.up", "parallel"),
     "camera up zero": (_set("camera", "up", [0, 0, 0]), "camera.up", "zero"),
+    "camera beyond float32 tracing": (_set("camera", "origin", [0.0, 0.0, 3e10]), "camera.origin", "beyond the limit"),
     "fov zero": (_set("camera", "fov_y_deg", 0), "camera.fov_y_deg", "(0, 180)"),
     "fov 180": (_set("camera", "fov_y_deg", 180), "camera.fov_y_deg", "(0, 180)"),
     "fov negative": (_set("camera", "fov_y_deg", -30.0), "camera.fov_y_deg", "(0, 180)"),
@@ -351,6 +385,19 @@ def test_first_problem_in_file_order_is_reported(scene_dir):
     doc["meshes"][0]["albedo"] = [2, 2, 2]
     with pytest.raises(SceneError, match=r"camera\.fov_y_deg"):
         load_scene(write_scene(scene_dir, doc))
+
+
+def test_valid_names(scene_dir):
+    for name in ("a", "room-2.v1", "_x", "0", "r" * 64, "a..b"):
+        doc = base_doc()
+        doc["name"] = name
+        assert load_scene(write_scene(scene_dir, doc)).name == name
+
+
+def test_emission_at_the_bound_is_valid(scene_dir):
+    doc = base_doc()
+    doc["meshes"][1]["emission"] = [1.0e6, 0.0, 1.0e6]
+    assert load_scene(write_scene(scene_dir, doc)).emission().max().item() == 1.0e6
 
 
 def test_scene_file_not_found(tmp_path):
@@ -580,6 +627,7 @@ def test_builtin_unknown_name():
 
 # -- camera checks are scale-free ---------------------------------------------------------------
 from reuse_torch.camera import Camera  # noqa: E402
+from reuse_torch.scene.scene import MAX_COORDINATE, MAX_EMISSION, Material, Scene  # noqa: E402
 
 
 @pytest.mark.parametrize("scale", [1e-30, 1e-12, 1.0, 1e12, 1e30])
@@ -617,4 +665,90 @@ def test_degenerate_camera_rejected_at_any_scale(scale):
 def test_camera_at_the_world_origin_looking_at_itself():
     with pytest.raises(SceneError, match="target equals origin"):
         Camera((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, 8, 6).validate()
+
+
+# -- Scene.from_meshes checks every scene, built-in or not --------------------------------------
+def _quad_light(scale=1.0, emission=(5.0, 5.0, 5.0)):
+    tri = np.asarray(LIGHT_V[LIGHT_F], np.float64) * scale
+    return tri, Material("light", (0.0, 0.0, 0.0), emission)
+
+
+def _cam(scale=1.0):
+    return Camera((0.0, 0.0, 2.0 * scale), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, 8, 8)
+
+
+def test_from_meshes_rejects_what_the_loader_rejects():
+    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    tri = box.vertices[box.faces]
+    ok = [(tri, Material("box", (0.5, 0.5, 0.5))), _quad_light()]
+    assert Scene.from_meshes("ok", ok, _cam()).num_triangles == 14
+    cases = [
+        ("a/b", ok, _cam(), "name", "it contains '/'"),
+        ("ok", [(tri, Material("box", (0.5, 1.5, 0.5))), _quad_light()], _cam(), "meshes[0].albedo", "energy conservation"),
+        ("ok", [(tri, Material("box", (0.5, 0.5, 0.5))), _quad_light(emission=(1.0, 2 * MAX_EMISSION, 1.0))], _cam(),
+         "meshes[1].emission", "overflows"),
+        ("ok", [(tri, Material("box", (0.5, 0.5, 0.5))), _quad_light(emission=(1.0, float("nan"), 1.0))], _cam(),
+         "meshes[1].emission", "finite"),
+        ("ok", [(tri * 2 * MAX_COORDINATE, Material("box", (0.5, 0.5, 0.5))), _quad_light()], _cam(),
+         "meshes[0].vertices", "float32"),
+        ("ok", ok, Camera((0.0, 0.0, 2 * MAX_COORDINATE), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 45.0, 8, 8),
+         "camera.origin", "beyond the limit"),
+        ("ok", [(tri * 1e-30, Material("box", (0.5, 0.5, 0.5))), _quad_light(1e-30)], _cam(1e-30),
+         "meshes", "scale the scene up"),
+        ("ok", [(tri * 1e30, Material("box", (0.5, 0.5, 0.5))), _quad_light(1e30)], _cam(1e30),
+         "camera.origin", "scale the scene down"),
+    ]
+    for name, meshes, cam, field, message in cases:
+        with pytest.raises(SceneError) as info:
+            Scene.from_meshes(name, meshes, cam)
+        e = info.value
+        assert e.source == "<builtin>" and e.field == field and message in e.message, (field, str(e))
+
+
+def test_scene_within_the_float32_bounds_is_valid():
+    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    tri = box.vertices[box.faces]
+    for scale in (1e-5, 1e9):
+        s = Scene.from_meshes("s", [(tri * scale, Material("b", (0.5, 0.5, 0.5))), _quad_light(scale)], _cam(scale))
+        assert s.num_triangles == 14
+
+
+# -- Scene.with_resolution ----------------------------------------------------------------------
+def test_with_resolution_shares_the_triangles(scene_dir):
+    s = load_scene(write_scene(scene_dir, base_doc()))
+    normals = s.normals()
+    t = s.with_resolution(12, 10)
+    assert (t.camera.width, t.camera.height) == (12, 10) and (s.camera.width, s.camera.height) == (32, 24)
+    assert t.vertices is s.vertices and t.material is s.material and t.materials is s.materials
+    assert t.normals() is normals  # derived data comes along (it does not depend on the camera) ...
+    t.areas()
+    assert "areas" not in s._cache  # ... but the caches are separate from then on
+    assert (t.name, t.source, t.camera.origin, t.camera.fov_y_deg) == (s.name, s.source, s.camera.origin, 45.0)
+    assert s.with_resolution(32, 24).camera == s.camera
+
+
+@pytest.mark.parametrize("width, height, field, message", [
+    (0, 8, "camera.width (override)", "positive integer"),
+    (8, 2.5, "camera.height (override)", "positive integer, got the number 2.5"),
+    (True, 8, "camera.width (override)", "boolean"),
+    (8, 1 << 20, "camera.height (override)", "<= 16384"),
+])
+def test_with_resolution_checks_the_size(scene_dir, width, height, field, message):
+    path = write_scene(scene_dir, base_doc())
+    s = load_scene(path)
+    with pytest.raises(SceneError) as info:
+        s.with_resolution(width, height)
+    assert info.value.source == str(path) and info.value.field == field and message in info.value.message
+    with pytest.raises(SceneError) as info:
+        builtin_scene("cornell_box", 8, 8).with_resolution(width, height)
+    assert info.value.source == "<builtin>" and info.value.field == field
+
+
+def test_with_resolution_renders_like_a_scene_loaded_at_that_size(scene_dir):
+    from reuse_torch.integrators.path import render_path
+
+    path = write_scene(scene_dir, base_doc())
+    a = render_path(load_scene(path).with_resolution(8, 6), spp=2, seed=3).image
+    b = render_path(load_scene(path, 8, 6), spp=2, seed=3).image
+    assert a.shape == (6, 8, 3) and torch.equal(a, b)
 

@@ -3,10 +3,30 @@
 Materials are Lambertian with RGB ``albedo``; a material with non-zero
 ``emission`` is an area light emitting radiance ``emission`` on the side its
 face normal points to (both sides when ``two_sided``).
+
+Limits (checked by :meth:`Scene.from_meshes`, so built-in and file scenes alike):
+
+- ``name``: 1-64 letters, digits, ``_``, ``.``, ``-``, not starting with ``.``
+  (it becomes part of output file names: no path separators, no ``..``);
+- ``albedo`` in [0, 1] per component (energy conservation); ``emission`` in
+  [0, MAX_EMISSION] per component: the float32 outputs hold squared radiance
+  (variances), which overflows for the outlier samples of brighter lights;
+- coordinates of vertices and of the camera within +-MAX_COORDINATE, the
+  scene at least MIN_EXTENT across and at least MIN_RELATIVE_EXTENT times its
+  distance from the world origin: Embree intersects in float32 and its
+  ray-triangle test multiplies three coordinates, so outside these bounds hits
+  are lost (measured on the Cornell box scaled by s: the path-traced image is
+  exact for 1e-8 <= s <= 3e11, half dark at s = 1e-10 and at s = 1e12, black
+  at s = 1e13 and s <= 1e-20; translated by 1e4 its mean is off by 0.6 %, by
+  1e5 by 30 %). Radiance does not depend on the unit of length: scale or move
+  such a scene instead.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import re
 import warnings
 from dataclasses import dataclass, field
 
@@ -15,6 +35,64 @@ import torch
 
 from ..camera import Camera
 from ..errors import SceneError
+
+#: the largest |coordinate| of a vertex or of the camera (float32 ray tracing; see the module docstring)
+MAX_COORDINATE = 1e10
+#: the smallest scene: bounding-box diagonal
+MIN_EXTENT = 1e-6
+#: the smallest ratio of the scene's bounding-box diagonal to its largest |vertex coordinate|
+MIN_RELATIVE_EXTENT = 1e-3
+#: the largest emitted radiance per RGB component
+MAX_EMISSION = 1e6
+#: a scene name: it becomes part of output file names
+NAME_RE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
+NAME_RULE = "1-64 letters, digits, '_', '.', '-', not starting with '.'"
+
+
+def name_problem(name) -> str | None:
+    """Why ``name`` is not a valid scene name (see NAME_RE), or None."""
+    if not isinstance(name, str):
+        return f"expected a string, got {type(name).__name__} {name!r}"
+    if NAME_RE.fullmatch(name):
+        return None
+    why = ("it is empty" if not name else "it is longer than 64 characters" if len(name) > 64
+           else "it starts with '.'" if name.startswith(".")
+           else f"it contains {next(c for c in name if not re.fullmatch(r'[A-Za-z0-9_.-]', c))!r}")
+    return f"must be {NAME_RULE} (it names output files), got {name!r}: {why}"
+
+
+def _rgb(v) -> list[float] | None:
+    try:
+        x = [float(c) for c in v]
+    except (TypeError, ValueError):
+        return None
+    return x if len(x) == 3 else None
+
+
+def albedo_problem(albedo) -> str | None:
+    """Why ``albedo`` is not an RGB reflectance with each component in [0, 1], or None."""
+    x = _rgb(albedo)
+    if x is None:
+        return f"expected 3 numbers, got {albedo!r}"
+    if not all(0.0 <= a <= 1.0 for a in x):  # False for NaN too
+        return f"each component must be in [0, 1] (energy conservation), got {x}"
+    return None
+
+
+def emission_problem(emission) -> str | None:
+    """Why ``emission`` is not an RGB radiance with each component in [0, MAX_EMISSION], or None."""
+    x = _rgb(emission)
+    if x is None:
+        return f"expected 3 numbers, got {emission!r}"
+    if not all(math.isfinite(e) for e in x):
+        return f"expected finite numbers, got {x}"
+    if any(e < 0.0 for e in x):
+        return f"each component must be >= 0, got {x}"
+    if any(e > MAX_EMISSION for e in x):
+        return (f"each component must be <= {MAX_EMISSION:.0e}, got {x}: the float32 outputs hold squared "
+                "radiance (variances), which overflows to inf for the brightest samples of stronger lights; "
+                "the image is linear in the emission, so scale it down")
+    return None
 
 
 @dataclass(frozen=True)
@@ -58,20 +136,35 @@ class Scene:
     ) -> "Scene":
         """Assemble a scene from ``(triangles [F_i, 3, 3], material)`` pairs.
 
-        Validates every mesh (finite vertices, non-degenerate triangles, at
-        least one emitter, a sane camera) and raises :class:`SceneError` that
-        names ``source`` and the offending field (``fields[i]``, default
-        ``meshes[i]``). Degenerate triangles are dropped with a warning.
+        Validates the name, the camera, every material and mesh (finite
+        vertices within the limits of the module docstring, non-degenerate
+        triangles), that there is an emitter and the scene's size, and raises
+        :class:`SceneError` that names ``source`` and the offending field
+        (``fields[i]``, default ``meshes[i]``). Degenerate triangles are
+        dropped with a warning.
         """
         fields = fields or [f"meshes[{i}]" for i in range(len(meshes))]
+        problem = name_problem(name)
+        if problem:
+            raise SceneError(source, "name", problem)
         camera.validate(source)
+        for key in ("origin", "target"):
+            big = float(np.max(np.abs(np.asarray(getattr(camera, key), np.float64))))
+            if big > MAX_COORDINATE:
+                raise SceneError(source, f"camera.{key}", _too_far(big))
         if not meshes:
             raise SceneError(source, "meshes", "the scene has no meshes")
         tris, mats, materials, dropped = [], [], [], 0
         for i, ((tri, mat), fld) in enumerate(zip(meshes, fields)):
+            for key, check in (("albedo", albedo_problem), ("emission", emission_problem)):
+                problem = check(getattr(mat, key))
+                if problem:
+                    raise SceneError(source, f"{fld}.{key}", problem)
             tri = np.asarray(tri, np.float64).reshape(-1, 3, 3)
             if not np.all(np.isfinite(tri)):
                 raise SceneError(source, f"{fld}.vertices", "mesh has NaN or infinite vertex coordinates")
+            if len(tri) and float(np.abs(tri).max()) > MAX_COORDINATE:
+                raise SceneError(source, f"{fld}.vertices", _too_far(float(np.abs(tri).max())))
             keep = ~degenerate_mask(tri)
             if not np.all(keep):
                 dropped += int((~keep).sum())
@@ -84,7 +177,37 @@ class Scene:
             materials.append(mat)
         if not any(m.is_emitter for m in materials):
             raise SceneError(source, "emission", "the scene has no emitter (no mesh with emission > 0)")
-        return Scene(name, np.concatenate(tris), np.concatenate(mats), materials, camera, source, dropped)
+        vertices = np.concatenate(tris)
+        flat = vertices.reshape(-1, 3)
+        extent = float(np.linalg.norm(flat.max(0) - flat.min(0)))
+        far = float(np.abs(flat).max())
+        if extent < MIN_EXTENT:
+            raise SceneError(source, "meshes",
+                             f"the scene is {extent:.3g} across (bounding-box diagonal), below the minimum of "
+                             f"{MIN_EXTENT:g}: float32 ray tracing loses hits at that scale (the image goes dark); "
+                             "scale the scene up (radiance does not depend on the unit of length)")
+        if extent < MIN_RELATIVE_EXTENT * far:
+            raise SceneError(source, "meshes",
+                             f"the scene is {extent:.3g} across but reaches {far:.3g} from the world origin "
+                             f"(ratio {extent / far:.2g}, below {MIN_RELATIVE_EXTENT:g}): float32 ray tracing "
+                             "cannot resolve it there (light leaks, biased images); move the scene to the origin")
+        return Scene(name, vertices, np.concatenate(mats), materials, camera, source, dropped)
+
+    def with_resolution(self, width: int, height: int) -> "Scene":
+        """The same scene seen at ``width`` x ``height`` pixels.
+
+        Shares the triangle and material arrays with this scene (nothing is
+        reloaded or copied) and starts from a copy of its cache of derived
+        data (normals, areas, emitters, shading tables: functions of the
+        triangles and materials only, never of the camera). Raises
+        :class:`SceneError` at ``camera.width (override)`` / ``camera.height
+        (override)`` for a size that is not a positive integer <= MAX_RESOLUTION.
+        """
+        try:
+            camera = self.camera.with_resolution(width, height)
+        except SceneError as e:
+            raise SceneError(self.source, e.field, e.message) from None
+        return dataclasses.replace(self, camera=camera, _cache=dict(self._cache))
 
     # -- derived data (cached, pure functions of the triangles) ---------------------
     def _cached(self, key, fn):
@@ -188,6 +311,12 @@ class Emitters:
         verts = torch.from_numpy(scene.vertices)[index]
         return Emitters(index, cdf, pmf, pdf_area, verts, scene.normals()[index], le[index],
                         scene.two_sided()[index], pdf_area[index])
+
+
+def _too_far(coordinate: float) -> str:
+    return (f"a coordinate is {coordinate:.3g}, beyond the limit of +-{MAX_COORDINATE:.0e}: Embree traces in float32 "
+            "and its ray-triangle test multiplies three coordinates, which overflows (hits are lost, the image goes "
+            "dark); scale the scene down (radiance does not depend on the unit of length)")
 
 
 def luminance(rgb: torch.Tensor) -> torch.Tensor:
