@@ -218,6 +218,11 @@ def _raw(text):
     return lambda doc, d: text
 
 
+def _text(edit):
+    """A case that edits the YAML text of the document (for what a dict cannot hold, e.g. a duplicate key)."""
+    return lambda doc, d: edit(yaml.safe_dump(doc, sort_keys=False))
+
+
 def _moved_meshes(scale: float, offset: float = 0.0):
     """A case that writes both meshes (and places the camera) scaled by ``scale`` and moved by ``offset``."""
 
@@ -264,6 +269,11 @@ BAD_CASES = {
         "cannot read",
     ),
     "bad YAML syntax": (_raw("camera: [1, 2\nmeshes: {file: a\n"), "line ", "invalid YAML"),
+    "duplicate key": (
+        _text(lambda t: t.replace("  name: box\n", "  name: box\n  albedo: [1, 1, 1]\n")),
+        "meshes[0].albedo",
+        "duplicate key 'albedo' at line ",
+    ),
     "bad YAML indentation": (_raw("camera:\n  origin: [0, 0, 1]\n target: [0, 0, 0]\n"), "line ", "invalid YAML"),
     "empty file": (_raw(""), "<top level>", "empty"),
     "top level is a list": (_raw("- 1\n- 2\n"), "<top level>", "mapping"),
@@ -304,6 +314,8 @@ BAD_CASES = {
     "mesh file not a string": (_set("meshes", 0, "file", 7), "meshes[0].file", "string"),
     "mesh name not a string": (_set("meshes", 0, "name", 7), "meshes[0].name", "string"),
     "scene name not a string": (_set("name", ["a"]), "name", "string"),
+    "scene name null": (_set("name", None), "name", "string"),
+    "scene name empty": (_set("name", ""), "name", "it is empty"),
     "scene name with a slash": (_set("name", "rooms/a"), "name", "it contains '/'"),
     "scene name climbing up": (_set("name", "../a"), "name", "it starts with '.'"),
     "scene name dot dot": (_set("name", ".."), "name", "not starting with '.'"),
@@ -311,6 +323,9 @@ BAD_CASES = {
     "scene name with a space": (_set("name", "my room"), "name", "it contains ' '"),
     "scene name too long": (_set("name", "r" * 65), "name", "longer than 64 characters"),
     "scene name not ascii": (_set("name", "salle_à_manger"), "name", "it contains 'à'"),
+    "mesh name null": (_set("meshes", 0, "name", None), "meshes[0].name", "string"),
+    "mesh name empty": (_set("meshes", 0, "name", " "), "meshes[0].name", "empty string"),
+    "mesh file empty": (_set("meshes", 0, "file", ""), "meshes[0].file", "empty string"),
     "width too large": (_set("camera", "width", 20000), "camera.width", "<= 16384"),
     # values
     "albedo above 1": (_set("meshes", 0, "albedo", [0.5, 1.2, 0.5]), "meshes[0].albedo", "[0, 1]"),
@@ -385,6 +400,30 @@ def test_first_problem_in_file_order_is_reported(scene_dir):
     doc["meshes"][0]["albedo"] = [2, 2, 2]
     with pytest.raises(SceneError, match=r"camera\.fov_y_deg"):
         load_scene(write_scene(scene_dir, doc))
+
+
+def test_first_problem_in_file_order_whatever_the_key_order(scene_dir):
+    """File order, not schema order: with meshes written before the camera, a mesh problem comes first."""
+    doc = base_doc()
+    doc["camera"]["fov_y_deg"] = 0
+    doc["meshes"][1]["albedo"] = [2, 2, 2]
+    doc["meshes"][0]["file"] = "meshes/nope.obj"  # a later mesh's value error does not hide an earlier missing file
+    reordered = {"meshes": doc["meshes"], "camera": doc["camera"]}
+    with pytest.raises(SceneError, match=r"meshes\[0\]\.file: mesh file not found"):
+        load_scene(write_scene(scene_dir, reordered))
+    doc["meshes"][0]["file"] = "meshes/box.obj"
+    with pytest.raises(SceneError, match=r"meshes\[1\]\.albedo"):
+        load_scene(write_scene(scene_dir, reordered))
+
+
+def test_default_name_must_be_valid_too(scene_dir):
+    doc = base_doc()
+    del doc["name"]
+    with pytest.raises(SceneError) as info:
+        load_scene(write_scene(scene_dir, doc, "my room.yaml"))
+    assert info.value.field == "name" and "the file's stem" in str(info.value) and "set name:" in str(info.value)
+    doc["name"] = "my_room"
+    assert load_scene(write_scene(scene_dir, doc, "my room.yaml")).name == "my_room"
 
 
 def test_valid_names(scene_dir):
@@ -752,3 +791,41 @@ def test_with_resolution_renders_like_a_scene_loaded_at_that_size(scene_dir):
     b = render_path(load_scene(path, 8, 6), spp=2, seed=3).image
     assert a.shape == (6, 8, 3) and torch.equal(a, b)
 
+
+# -- loading a scene again reads no mesh file again -------------------------------------------------
+def test_mesh_files_are_read_once_per_version(scene_dir, monkeypatch):
+    loader_mod.MESH_CACHE.clear()
+    reads = []
+    real = trimesh.load
+    monkeypatch.setattr(trimesh, "load", lambda p, *a, **k: reads.append(Path(p).name) or real(p, *a, **k))
+    path = write_scene(scene_dir, base_doc())
+    a = load_scene(path)
+    b = get_scene(path, 8, 8)
+    assert reads == ["box.obj", "light.obj"] and loader_mod.MESH_CACHE.hits == 2
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert a.vertices.flags.writeable and not np.shares_memory(a.vertices, b.vertices)  # scenes own their arrays
+    # a changed file (new mtime / size) is read anew, and its old version leaves the cache
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    write_mesh(scene_dir / "meshes" / "box.obj", box.vertices, box.faces)
+    c = load_scene(path)
+    assert reads == ["box.obj", "light.obj", "box.obj"] and len(loader_mod.MESH_CACHE) == 2
+    assert c.bounds[1][0] == pytest.approx(0.5)
+    # a bad file is not cached: fixing it is seen at once
+    (scene_dir / "meshes" / "box.obj").write_text("not a mesh\n")
+    with pytest.raises(SceneError, match="meshes\\[0\\].file"):
+        load_scene(path)
+    write_mesh(scene_dir / "meshes" / "box.obj", box.vertices, box.faces)
+    assert load_scene(path).num_triangles == 14
+
+
+def test_mesh_cache_is_bounded():
+    cache = loader_mod._MeshCache(entries=2, nbytes=1000)
+    arrays = [np.zeros((2, 3, 3)) for _ in range(3)]  # 144 bytes each
+    for i, a in enumerate(arrays):
+        cache.put((f"f{i}", 0, 0), a)
+    assert len(cache) == 2 and cache.get(("f0", 0, 0)) is None and cache.get(("f2", 0, 0)) is arrays[2]
+    assert not arrays[2].flags.writeable
+    cache.put(("big", 0, 0), np.zeros((12, 3, 3)))  # 864 bytes: evicts until the total fits
+    assert cache.get(("big", 0, 0)) is not None and len(cache) == 1
+    cache.put(("huge", 0, 0), np.zeros((100, 3, 3)))  # larger than the whole cache: not kept
+    assert cache.get(("huge", 0, 0)) is None
