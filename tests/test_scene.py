@@ -829,3 +829,10 @@ def test_mesh_cache_is_bounded():
     assert cache.get(("big", 0, 0)) is not None and len(cache) == 1
     cache.put(("huge", 0, 0), np.zeros((100, 3, 3)))  # larger than the whole cache: not kept
     assert cache.get(("huge", 0, 0)) is None
+
+
+def test_builtin_resolution_override_is_checked():
+    assert builtin_scene("cornell_box", 12).camera.height == 256
+    for w, h in ((0, 8), (8, 0), (2.5, 8)):
+        with pytest.raises(SceneError, match=r"<builtin>: camera\.(width|height) \(override\)"):
+            get_scene("cornell_box", w, h)

@@ -15,7 +15,10 @@ SCENE_FILE_SUFFIXES = (".yaml", ".yml")
 def get_scene(name_or_path: str | Path, width: int | None = None, height: int | None = None) -> Scene:
     """A built-in scene by name (see ``BUILTIN_SCENES``) or a YAML scene file (``.yaml`` / ``.yml``).
 
-    ``width`` / ``height`` override the scene's resolution.
+    ``width`` / ``height`` override the scene's resolution (as
+    :meth:`Scene.with_resolution` does for a scene at hand). Loading a file
+    again is cheap: mesh files are read once per process and version
+    (:data:`reuse_torch.scene.loader.MESH_CACHE`).
     """
     if isinstance(name_or_path, Path) or str(name_or_path).lower().endswith(SCENE_FILE_SUFFIXES):
         path = Path(name_or_path)

@@ -25,9 +25,18 @@ def register_scene(name: str):
 
 
 def builtin_scene(name: str, width: int | None = None, height: int | None = None) -> Scene:
+    """The built-in scene ``name``, at its default resolution unless ``width`` / ``height`` are given.
+
+    A size that is not a positive integer (0, 2.5, ...) raises :class:`SceneError`
+    at ``camera.width (override)`` instead of falling back to the default.
+    """
     if name not in BUILTIN_SCENES:
         raise SceneError("<builtin>", "scene", f"unknown built-in scene {name!r}; known: {sorted(BUILTIN_SCENES)}")
-    return BUILTIN_SCENES[name](width or 256, height or 256)
+    scene = BUILTIN_SCENES[name]()
+    if width is None and height is None:
+        return scene
+    cam = scene.camera
+    return scene.with_resolution(cam.width if width is None else width, cam.height if height is None else height)
 
 
 WHITE = (0.725, 0.71, 0.68)
