@@ -114,22 +114,30 @@ def suggestion(key: Any, allowed: Iterable[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-_EXPONENT_WITHOUT_POINT = re.compile(r"\s*[-+]?\d+[eE][-+]?\d+\s*")
+#: what PyYAML (YAML 1.1) reads as a float: a decimal point, and an exponent only with a sign
+_YAML11_FLOAT = re.compile(r"[-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+][0-9]+)?")
+EXPONENT_HINT = (" (YAML reads an exponent as a number only after a decimal point and with a sign: "
+                 "write 1.0e+3, not 1e3 or 1.0e3)")
 
 
 def number_hint(v: Any) -> str:
-    """Why a string that was meant as a number is one: `` (remove the quotes)``, or ``""``.
+    """Why a string that was meant as a number is one, or ``""``.
 
-    YAML 1.1 (PyYAML) reads ``1e3`` as a string: a float needs a decimal point (``1.0e3``).
+    PyYAML (YAML 1.1) reads ``1e3``, ``1.0e3`` and ``1E+3`` as strings: a float
+    needs a decimal point and a signed exponent (``1.0e+3``); any other number
+    in a string was quoted (`` (remove the quotes)``).
     """
     if not isinstance(v, str):
         return ""
-    if _EXPONENT_WITHOUT_POINT.fullmatch(v):
-        return " (YAML reads exponents without a decimal point as strings: write 1.0e3, not 1e3)"
+    s = v.strip()
+    if s.lower().lstrip("+-") in ("inf", "infinity", "nan"):
+        return ""
     try:
-        float(v)
+        float(s)
     except ValueError:
         return ""
+    if "e" in s.lower() and not _YAML11_FLOAT.fullmatch(s):
+        return EXPONENT_HINT
     return " (remove the quotes)"
 
 

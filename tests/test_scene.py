@@ -223,6 +223,11 @@ def _text(edit):
     return lambda doc, d: edit(yaml.safe_dump(doc, sort_keys=False))
 
 
+def _raw_edit(old: str, new: str):
+    """A case that replaces ``old`` by ``new`` in the YAML text of the document."""
+    return _text(lambda t: t.replace(old, new) if old in t else pytest.fail(f"{old!r} not in the document"))
+
+
 def _moved_meshes(scale: float, offset: float = 0.0):
     """A case that writes both meshes (and places the camera) scaled by ``scale`` and moved by ``offset``."""
 
@@ -301,7 +306,8 @@ BAD_CASES = {
     "albedo component string": (_set("meshes", 0, "albedo", [0.5, "0.5", 0.5]), "meshes[0].albedo[1]", "remove the quotes"),
     "emission component bool": (_set("meshes", 1, "emission", [1, True, 1]), "meshes[1].emission[1]", "boolean"),
     "fov string": (_set("camera", "fov_y_deg", "forty"), "camera.fov_y_deg", "number"),
-    "fov exponent string": (_set("camera", "fov_y_deg", "4e1"), "camera.fov_y_deg", "write 1.0e3"),
+    "fov exponent string": (_set("camera", "fov_y_deg", "4e1"), "camera.fov_y_deg", "write 1.0e+3"),
+    "fov exponent without sign": (_raw_edit("fov_y_deg: 45", "fov_y_deg: 4.0e1"), "camera.fov_y_deg", "write 1.0e+3"),
     "fov bool": (_set("camera", "fov_y_deg", True), "camera.fov_y_deg", "number"),
     "fov null": (_set("camera", "fov_y_deg", None), "camera.fov_y_deg", "number"),
     "origin nan": (_set("camera", "origin", [0, float("nan"), 1]), "camera.origin[1]", "finite"),
@@ -333,7 +339,7 @@ BAD_CASES = {
     "negative emission": (_set("meshes", 1, "emission", [1, -1, 1]), "meshes[1].emission", ">= 0"),
     "emission too bright": (_set("meshes", 1, "emission", [1, 2.0e6, 1]), "meshes[1].emission", "<= 1e+06"),
     "emission infinite": (_set("meshes", 1, "emission", [1, float("inf"), 1]), "meshes[1].emission[1]", "finite"),
-    "emission exponent string": (_set("meshes", 1, "emission", [1, "1e3", 1]), "meshes[1].emission[1]", "write 1.0e3"),
+    "emission exponent string": (_set("meshes", 1, "emission", [1, "1e3", 1]), "meshes[1].emission[1]", "write 1.0e+3"),
     "no emitter": (_delete("meshes", 1, "emission"), "emission", "no emitter"),
     "zero emission": (_set("meshes", 1, "emission", [0, 0, 0]), "emission", "no emitter"),
     "NaN vertices": (

@@ -188,9 +188,14 @@ def test_invalid_yaml_names_line_and_column(tmp_path, case):
 
 # -- the message helpers in reuse_torch.params --------------------------------------------------
 def test_number_hint():
-    assert "write 1.0e3, not 1e3" in number_hint("1e3") and "write 1.0e3" in number_hint(" -2E-4 ")
-    assert number_hint("0.5") == " (remove the quotes)" and number_hint("64") == " (remove the quotes)"
-    assert number_hint("forty") == "" and number_hint(3) == "" and number_hint(None) == ""
+    for s in ("1e3", " -2E-4 ", "1.0e3", "1E+3", "4e1"):  # strings to PyYAML ...
+        assert isinstance(yaml.safe_load(s.strip()), str)
+        assert "write 1.0e+3, not 1e3" in number_hint(s), s
+    assert yaml.safe_load("1.0e+3") == 1000.0  # ... and what the hint says to write is a float
+    for s in ("0.5", "64", "1.0e+3", "-.5"):  # numbers that were quoted
+        assert number_hint(s) == " (remove the quotes)", s
+    for v in ("forty", "nan", "inf", "-Infinity", "", 3, None):
+        assert number_hint(v) == "", v
 
 
 def test_suggestion():

@@ -18,7 +18,7 @@ A complete example (``room.yaml``)::
         name: walls            # optional, default: the mesh file's stem
       - file: light.obj
         albedo: [0.0, 0.0, 0.0]
-        emission: [10, 10, 10] # optional, default [0, 0, 0]: RGB emitted radiance, each in [0, 1.0e6]
+        emission: [10, 10, 10] # optional, default [0, 0, 0]: RGB emitted radiance, each in [0, 1.0e+6]
         two_sided: false       # optional, default false: emit along the face normal only
 
 Conventions: right-handed world; image x to the right, y down, pixel (0, 0) at
@@ -31,11 +31,11 @@ are taken as stored (no merging or clean-up); triangles of zero area are
 dropped with a warning.
 
 Values: numbers are YAML numbers, not strings (``"0.5"`` is an error, and so
-is ``1e3``, which YAML reads as a string: write ``1.0e3``); ``true`` / ``false``
+are ``1e3`` and ``1.0e3``, which YAML 1.1 reads as strings: write ``1.0e+3``); ``true`` / ``false``
 are not numbers and ``1`` is not ``true``; NaN and infinity are rejected; a key
 given twice in one mapping is an error. The scene needs at least one emitter.
-Emission is at most 1.0e6 per component (the float32 outputs hold squared
-radiance); vertex and camera coordinates are within +-1.0e10, and the scene is
+Emission is at most 1e6 per component (the float32 outputs hold squared
+radiance); vertex and camera coordinates are within +-1e10, and the scene is
 at least 1e-6 across and at least 1e-3 times its distance from the world
 origin (Embree traces in float32: see :mod:`reuse_torch.scene.scene`).
 
