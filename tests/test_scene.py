@@ -99,6 +99,9 @@ def test_round_trip_obj(scene_dir):
     cam = s.camera
     assert (cam.origin, cam.target, cam.up) == ((0.0, 0.0, 0.8), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
     assert (cam.fov_y_deg, cam.width, cam.height) == (45.0, 32, 24)
+    # the files it was read from (e.g. to hash the scene's content): the scene file, then each mesh file
+    assert s.files == tuple(str(p.resolve()) for p in (path, scene_dir / "meshes/box.obj", scene_dir / "meshes/light.obj"))
+    assert builtin_scene("cornell_box", 8, 8).files == ()
 
 
 def test_defaults_and_overrides(scene_dir):
@@ -768,7 +771,8 @@ def test_with_resolution_shares_the_triangles(scene_dir):
     assert t.normals() is normals  # derived data comes along (it does not depend on the camera) ...
     t.areas()
     assert "areas" not in s._cache  # ... but the caches are separate from then on
-    assert (t.name, t.source, t.camera.origin, t.camera.fov_y_deg) == (s.name, s.source, s.camera.origin, 45.0)
+    assert (t.name, t.source, t.files, t.camera.origin, t.camera.fov_y_deg) == (
+        s.name, s.source, s.files, s.camera.origin, 45.0)
     assert s.with_resolution(32, 24).camera == s.camera
 
 

@@ -221,9 +221,10 @@ def load_scene(path: str | Path, width: int | None = None, height: int | None = 
     except SceneError as e:
         raise SceneError(src, e.field, e.message) from None
     fields = [f"meshes[{i}]" for i in range(len(spec.meshes))]
-    meshes = [(read_mesh(mesh_path(base, m.file), src, f"{fld}.file"), m.material())
-              for m, fld in zip(spec.meshes, fields)]
-    return Scene.from_meshes(name, meshes, camera, source=src, fields=fields)
+    paths = [mesh_path(base, m.file) for m in spec.meshes]
+    meshes = [(read_mesh(p, src, f"{fld}.file"), m.material()) for p, m, fld in zip(paths, spec.meshes, fields)]
+    files = (str(path.resolve()), *(str(p.resolve()) for p in paths))
+    return Scene.from_meshes(name, meshes, camera, source=src, fields=fields, files=files)
 
 
 # -- schema errors as SceneError --------------------------------------------------------------

@@ -123,6 +123,8 @@ class Scene:
     camera: Camera
     source: str = "<builtin>"
     dropped_degenerate: int = 0
+    #: the files the scene was read from, resolved: the scene file, then each mesh file (none for a built-in)
+    files: tuple[str, ...] = ()
     _cache: dict = field(default_factory=dict, repr=False)
 
     # -- construction -----------------------------------------------------------------
@@ -133,6 +135,7 @@ class Scene:
         camera: Camera,
         source: str = "<builtin>",
         fields: list[str] | None = None,
+        files: tuple[str, ...] = (),
     ) -> "Scene":
         """Assemble a scene from ``(triangles [F_i, 3, 3], material)`` pairs.
 
@@ -141,7 +144,7 @@ class Scene:
         triangles), that there is an emitter and the scene's size, and raises
         :class:`SceneError` that names ``source`` and the offending field
         (``fields[i]``, default ``meshes[i]``). Degenerate triangles are
-        dropped with a warning.
+        dropped with a warning. ``files``: see :attr:`files`.
         """
         fields = fields or [f"meshes[{i}]" for i in range(len(meshes))]
         problem = name_problem(name)
@@ -191,7 +194,7 @@ class Scene:
                              f"the scene is {extent:.3g} across but reaches {far:.3g} from the world origin "
                              f"(ratio {extent / far:.2g}, below {MIN_RELATIVE_EXTENT:g}): float32 ray tracing "
                              "cannot resolve it there (light leaks, biased images); move the scene to the origin")
-        return Scene(name, vertices, np.concatenate(mats), materials, camera, source, dropped)
+        return Scene(name, vertices, np.concatenate(mats), materials, camera, source, dropped, tuple(files))
 
     def with_resolution(self, width: int, height: int) -> "Scene":
         """The same scene seen at ``width`` x ``height`` pixels.
