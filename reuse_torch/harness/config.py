@@ -71,7 +71,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Optional
 
-import yaml
 from pydantic import Field, field_validator, model_validator
 
 from ..errors import InputError
@@ -296,16 +295,9 @@ def check_resources(exp: Experiment, allow_large: bool = False) -> None:
 
 def read_document(path: Path) -> dict:
     """The config file's YAML mapping; :class:`InputError` for a missing, unreadable or invalid file."""
-    if not path.exists():
-        raise InputError(path, "<file>", "config file not found")
-    if not path.is_file():
-        raise InputError(path, "<file>", "not a file")
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, "<file>", f"cannot read the config: {e}") from e
-    except yaml.YAMLError as e:
-        raise InputError(path, "<file>", f"invalid YAML: {e}") from e
+    from ..yamlio import load_yaml
+
+    doc = load_yaml(path, what="config file")
     if doc is None:
         raise InputError(path, "<file>", "the config is empty")
     if not isinstance(doc, Mapping):
@@ -328,8 +320,11 @@ def _load_scene(source: Path, spec: str, resolution: tuple[int, int] | None):
         scene_path = (source.parent / spec).resolve()
         if not scene_path.is_file():
             raise InputError(source, "scene", f"scene file not found: {scene_path}")
-        digest = hashlib.sha256(scene_path.read_bytes()).hexdigest()[:8]
-        return get_scene(scene_path, w, h), scene_path, f"{scene_path.stem}-{digest}"
+        scene = get_scene(scene_path, w, h)
+        h256 = hashlib.sha256()
+        for f in scene.files:  # the scene file and every mesh: an edited mesh is another scene
+            h256.update(Path(f).read_bytes())
+        return scene, scene_path, f"{scene_path.stem}-{h256.hexdigest()[:8]}"
     if spec not in BUILTIN_SCENES:
         raise InputError(source, "scene", f"unknown built-in scene '{spec}'; built-in scenes: "
                                           f"{', '.join(sorted(BUILTIN_SCENES))} (a scene file must end in .yaml or .yml)")

@@ -76,13 +76,19 @@ def reference_task(exp: Experiment) -> Task:
                 (TaskRun(reference_id(exp), r.params.as_dict()),), exp.plugins)
 
 
-@functools.lru_cache(maxsize=4)
 def _scene_and_tracer(scene: str, width: int, height: int, threads: int):
-    """The scene and its tracer, built once per process (Embree scenes do not pickle)."""
+    """The scene at ``width`` x ``height`` and its tracer; meshes and the Embree scene are built once per process."""
+    s, tracer = _loaded(scene, threads)
+    return s.with_resolution(width, height), tracer
+
+
+@functools.lru_cache(maxsize=4)
+def _loaded(scene: str, threads: int):
+    """The scene as loaded and its tracer (Embree scenes do not pickle; the tracer never reads the camera)."""
     from ..scene import get_scene
     from ..tracer import Tracer
 
-    s = get_scene(Path(scene) if scene.lower().endswith((".yaml", ".yml")) else scene, width, height)
+    s = get_scene(Path(scene) if scene.lower().endswith((".yaml", ".yml")) else scene)
     return s, Tracer(s, threads=threads)
 
 
