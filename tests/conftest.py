@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from reuse_torch import samplers
 from reuse_torch.camera import Camera
 from reuse_torch.scene import Material, Scene, builtin_scene
 from reuse_torch.scene.geometry import room
@@ -26,3 +27,12 @@ def furnace_scene(albedo: float, emission: tuple[float, float, float], res: int 
 def cornell_small():
     scene = builtin_scene("cornell_box", 24, 24)
     return scene, Tracer(scene)
+
+
+@pytest.fixture
+def restore_samplers():
+    """``reuse_torch.samplers.SAMPLERS`` as it was before the test, restored after it: toy samplers do not leak."""
+    saved = dict(samplers.SAMPLERS)
+    yield samplers.SAMPLERS
+    samplers.SAMPLERS.clear()
+    samplers.SAMPLERS.update(saved)

@@ -102,7 +102,7 @@ class ToyCentreSampler(Sampler):
         return s.ravel()
 
 
-def test_external_sampler_runs_through_the_pipeline(cornell32):
+def test_external_sampler_runs_through_the_pipeline(cornell32, restore_samplers):
     register_sampler(ToyCentreSampler)
     scene, tracer = cornell32
     r = render_adaptive(scene, {"type": "toy_centre"}, seed=0, m1=1, mbar2=1, n2=8, pool=False, tracer=tracer)

@@ -383,7 +383,7 @@ def test_requirements_union():
 
 
 @pytest.fixture
-def toy_sampler():
+def toy_sampler(restore_samplers):
     """A sampler defined and registered from outside the package: s_p = Y(mean_p)^2 * weight."""
 
     @register_sampler
@@ -395,8 +395,7 @@ def toy_sampler():
         def score(self, stage1):
             return self.weight * (stage1.mean @ np.array(Y)) ** 2
 
-    yield ToySampler
-    SAMPLERS.pop("toy_test")
+    return ToySampler
 
 
 def test_toy_sampler_through_registry_and_allocation(toy_sampler):
