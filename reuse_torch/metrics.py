@@ -1,4 +1,4 @@
-"""Image error metrics and running moments, all in float64.
+"""Image error metrics and running moments, in float64 (FLIP: float32 inside its library).
 
 Inputs (torch tensors or numpy arrays, typically [H, W, 3] with ``x`` the
 estimate and ``y`` the reference) are converted to float64 *before* any
@@ -10,18 +10,35 @@ e.g. Rousselle et al. 2011; here with eps = 1e-2)::
     relmse(x, y) = mean((x - y)^2 / (y^2 + eps)),  eps = 1e-2
 
 Write :data:`RELMSE_FORMULA` next to any reported relMSE number.
+
+SSIM and PSNR compare the images as the PNG preview shows them
+(:func:`reuse_torch.io.preview.tonemap_srgb` at exposure 0, before 8-bit rounding),
+per channel::
+
+    D(x) = srgb_oetf(clamp(x, 0, 1))   (IEC 61966-2-1), in [0, 1]
+
+so their data range (SSIM's L, PSNR's peak) is 1 whatever the scene; radiance
+above 1 saturates there, and only FLIP (HDR mode), MSE and relMSE see it.
+FLIP takes the linear radiance itself (HDR-FLIP).
+:data:`IMAGE_METRICS` names them all.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
+import flip_evaluator
 import numpy as np
 import torch
+from skimage.metrics import structural_similarity
+
+from .io.preview import srgb_oetf
 
 RELMSE_EPS = 1e-2
 RELMSE_FORMULA = "mean((x - y)^2 / (y^2 + 1e-2))"
+SSIM_K1, SSIM_K2, SSIM_SIGMA = 0.01, 0.03, 1.5  # Wang et al. 2004: K1, K2, Gaussian window sigma
+FLIP_PPD = 0.7 * (3840 / 0.7) * math.pi / 180  # 67.02 px/degree: 0.7 m from a 0.7 m wide 3840-pixel monitor (FLIP's default)
 
 ArrayLike = torch.Tensor | np.ndarray
 
@@ -63,6 +80,83 @@ def relmse(x: ArrayLike, y: ArrayLike, eps: float = RELMSE_EPS) -> float:
     """Relative MSE ``mean((x - y)^2 / (y^2 + eps))``, ``y`` the reference (see :data:`RELMSE_FORMULA`)."""
     a, b = _pair("relmse", x, y)
     return float(np.mean((a - b) ** 2 / (b**2 + eps)))
+
+
+def _rgb(fn: str, x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pair`, and both [H, W, 3]."""
+    a, b = _pair(fn, x, y)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"{fn}: expected [H, W, 3] images, got {a.shape}")
+    return a, b
+
+
+def _display(v: np.ndarray) -> np.ndarray:
+    """``D(v) = srgb_oetf(clamp(v, 0, 1))``, the preview's display values (module docstring)."""
+    return srgb_oetf(np.clip(v, 0.0, 1.0))
+
+
+def ssim(x: ArrayLike, y: ArrayLike) -> float:
+    """Mean structural similarity (Wang et al. 2004, IEEE TIP 13(4)) of the display values ``D(x)``, ``D(y)``.
+
+    Per channel, local statistics under an 11 x 11 Gaussian window (sigma 1.5, population
+    moments), with ``C1 = (K1 L)^2``, ``C2 = (K2 L)^2``, ``K1 = 0.01``, ``K2 = 0.03``, ``L = 1``::
+
+        SSIM = (2 mu_x mu_y + C1) (2 sigma_xy + C2) / ((mu_x^2 + mu_y^2 + C1) (sigma_x^2 + sigma_y^2 + C2))
+
+    averaged over the pixels at least 5 from the border, then over the 3 channels
+    (``skimage.metrics.structural_similarity`` with the paper's settings, float64).
+    1 for identical images; needs H, W >= 11.
+    """
+    a, b = _rgb("ssim", x, y)
+    if min(a.shape[:2]) < 11:
+        raise ValueError(f"ssim: needs H, W >= 11 (the 11 x 11 window), got {a.shape}")
+    return float(structural_similarity(
+        _display(a), _display(b), data_range=1.0, channel_axis=2, gaussian_weights=True,
+        sigma=SSIM_SIGMA, use_sample_covariance=False, K1=SSIM_K1, K2=SSIM_K2,
+    ))
+
+
+def psnr(x: ArrayLike, y: ArrayLike) -> float:
+    """Peak signal-to-noise ratio in dB of the display values, peak 1 (display white), any shape::
+
+        PSNR = 10 log10(1 / mean((D(x) - D(y))^2)),   inf if D(x) == D(y)
+
+    (e.g. Huynh-Thu & Ghanbari 2008, Electronics Letters 44(13)). The peak is fixed rather than
+    max(y): on linear radiance that would be the emitter's value, so the score would move with
+    whether a light is in frame.
+    """
+    a, b = _pair("psnr", x, y)
+    e = float(np.mean((_display(a) - _display(b)) ** 2))
+    return math.inf if e == 0.0 else -10.0 * math.log10(e)
+
+
+def flip(x: ArrayLike, y: ArrayLike, ppd: float = FLIP_PPD) -> float:
+    """Mean HDR-FLIP error of estimate ``x`` against reference ``y`` (linear RGB), in [0, 1], 0 if identical.
+
+    FLIP (Andersson et al. 2020, Proc. ACM CGIT 3(2)) is a per-pixel perceptual difference of
+    LDR images viewed at ``ppd`` pixels per degree (default :data:`FLIP_PPD`). HDR-FLIP
+    (Andersson et al. 2021, Eurographics short papers) suits linear renders: both images are
+    exposed by ``2^c`` and ACES tone-mapped for ``c`` in ``max(2, ceil(c_max - c_min))`` equal
+    steps over ``[c_min, c_max] = [log2(t / Y_max), log2(t / Y_median)]`` (luminances Y of the
+    reference; t the ACES input that maps to 0.85); LDR-FLIP runs at each exposure and the
+    per-pixel maximum is kept. Returned: the mean of that map, in float64 (NVIDIA's
+    ``flip-evaluator`` computes in float32). LDR mode would take [0, 1] sRGB images at a
+    single exposure, clipping the highlights.
+
+    Negative values (which reconstructions can produce) are clamped to 0. A black reference
+    (max luminance <= 2^-20) has no exposure range: ValueError (the library would exit the process).
+    """
+    a, b = _rgb("flip", x, y)
+    a, b = np.maximum(a, 0.0), np.maximum(b, 0.0)
+    if float((b @ np.array([0.2126, 0.7152, 0.0722])).max()) <= 2.0**-20:  # Rec. 709 luminance
+        raise ValueError("flip: the reference is black (max luminance <= 2^-20); HDR-FLIP has no exposure range")
+    if not ppd > 0:
+        raise ValueError(f"flip: ppd must be > 0, got {ppd}")
+    err, _, _ = flip_evaluator.evaluate(
+        np.ascontiguousarray(b, dtype=np.float32), np.ascontiguousarray(a, dtype=np.float32), "HDR",
+        applyMagma=False, computeMeanError=False, parameters={"ppd": float(ppd)},
+    )
+    return float(np.mean(err, dtype=np.float64))
 
 
 def per_pixel_error(x: ArrayLike, y: ArrayLike, metric: str = "relse", eps: float = RELMSE_EPS) -> np.ndarray:
@@ -203,3 +297,9 @@ class RunningMoments:
 
     def __repr__(self) -> str:
         return f"RunningMoments(count={self.count}, shape={None if self._mean is None else self._mean.shape})"
+
+
+IMAGE_METRICS: dict[str, Callable[[ArrayLike, ArrayLike], float]] = {
+    "mse": mse, "rmse": rmse, "relmse": relmse, "ssim": ssim, "psnr": psnr, "flip": flip,
+}
+"""Image metrics by name, each ``f(estimate, reference) -> float``: the harness looks metrics up here."""

@@ -9,14 +9,26 @@ import pytest
 import torch
 
 from reuse_torch.metrics import (
+    IMAGE_METRICS,
     RELMSE_FORMULA,
     RunningMoments,
+    flip,
     mean_and_stderr,
     mse,
     per_pixel_error,
+    psnr,
     relmse,
     rmse,
+    ssim,
 )
+
+C1 = 0.01**2  # SSIM's (K1 L)^2 with L = 1 (C2 cancels for constant images)
+
+
+def display(v: float) -> float:
+    """D(v): the sRGB OETF (IEC 61966-2-1) of clamp(v, 0, 1), the display values SSIM and PSNR compare."""
+    v = min(max(v, 0.0), 1.0)
+    return 12.92 * v if v <= 0.0031308 else 1.055 * v ** (1 / 2.4) - 0.055
 
 
 def test_mse_rmse_relmse_by_hand():
@@ -56,6 +68,74 @@ def test_metric_errors_name_argument():
         rmse(a, np.where(bad != bad, math.inf, b))
     with pytest.raises(ValueError, match="y"):
         relmse(a, bad)
+
+
+def test_ssim_by_hand():
+    rng = np.random.default_rng(0)
+    y = rng.uniform(0.0, 2.0, size=(16, 16, 3))
+    assert ssim(y, y) == 1.0 and ssim(torch.from_numpy(y).float(), y.astype(np.float32)) == 1.0
+    x = np.clip(y + rng.normal(0.0, 0.1, y.shape), 0.0, None)
+    assert ssim(x, y) == pytest.approx(ssim(y, x), rel=1e-12) and ssim(x, y) < 1.0
+    # constant images: sigma_x = sigma_y = sigma_xy = 0, so SSIM = (2 mu_x mu_y + C1) / (mu_x^2 + mu_y^2 + C1)
+    # per channel, mu = D(value); channel 0 on the OETF's linear segment, 1 on its power segment, 2 saturated
+    ref, est = (0.002, 0.5, 1.0), (0.003, 0.25, 2.0)
+    by_hand = [(2 * display(e) * display(r) + C1) / (display(e) ** 2 + display(r) ** 2 + C1) for e, r in zip(est, ref)]
+    assert by_hand[2] == 1.0 and by_hand[0] == pytest.approx(0.926465540, rel=1e-8)
+    const = lambda c: np.broadcast_to(np.array(c), (12, 12, 3))  # noqa: E731
+    assert ssim(const(est), const(ref)) == pytest.approx(np.mean(by_hand), rel=1e-12)
+    assert ssim(const((1.0,) * 3), const((0.0,) * 3)) == pytest.approx(C1 / (1 + C1), rel=1e-9)
+    levels = [ssim(np.clip(y + rng.normal(0.0, s, y.shape), 0.0, None), y) for s in (0.01, 0.05, 0.2)]
+    assert 1.0 > levels[0] > levels[1] > levels[2]
+    with pytest.raises(ValueError, match="H, W >= 11"):
+        ssim(y[:10], y[:10])
+
+
+def test_psnr_by_hand():
+    y = np.full((4, 5, 3), 0.002)
+    # linear OETF segment: D(x) - D(y) = 12.92 * 0.001 everywhere
+    assert psnr(y + 0.001, y) == pytest.approx(-20 * math.log10(12.92e-3), rel=1e-12)
+    assert psnr(np.ones(7), np.zeros(7)) == pytest.approx(0.0, abs=1e-12)  # MSE 1 at peak 1; any shape
+    assert psnr(np.full((4, 4, 3), 0.5), np.zeros((4, 4, 3))) == pytest.approx(-20 * math.log10(display(0.5)), rel=1e-12)
+    assert psnr(y, y) == math.inf and psnr(2 * np.ones(3), 3 * np.ones(3)) == math.inf  # both saturate at 1
+
+
+def test_flip_identity_and_monotone():
+    rng = np.random.default_rng(3)
+    y = rng.uniform(0.0, 2.0, size=(32, 32, 3))
+    assert flip(y, y) == 0.0 and flip(torch.from_numpy(y), y) == 0.0
+    scaled = [flip(s * y, y) for s in (1.01, 1.05, 1.2, 2.0)]
+    noisy = [flip(np.clip(y + rng.normal(0.0, s, y.shape), 0.0, None), y) for s in (0.01, 0.05, 0.2, 1.0)]
+    for errs in (scaled, noisy):
+        assert 0.0 < errs[0] and all(a < b for a, b in zip(errs, errs[1:])) and errs[-1] <= 1.0
+    x = y - 0.5  # negative radiance clamps to 0
+    assert flip(x, y) == flip(np.maximum(x, 0.0), y) > 0.0
+    assert flip(y, y * 1.05, ppd=30.0) != flip(y, y * 1.05)
+    with pytest.raises(ValueError, match="black"):
+        flip(y, np.zeros_like(y))
+    with pytest.raises(ValueError, match=r"\[H, W, 3\]"):
+        flip(y[..., :2], y[..., :2])
+
+
+def test_image_metrics_registry():
+    assert set(IMAGE_METRICS) == {"mse", "rmse", "relmse", "ssim", "psnr", "flip"}
+    assert IMAGE_METRICS["mse"] is mse and IMAGE_METRICS["flip"] is flip
+    y = np.random.default_rng(4).uniform(0.0, 1.0, size=(16, 16, 3))
+    for name, fn in IMAGE_METRICS.items():
+        assert type(fn(y * 1.1, torch.from_numpy(y))) is float, name
+
+
+@pytest.mark.parametrize("name", ["ssim", "psnr", "flip"])
+def test_image_metrics_reject_nan_and_shape_mismatch(name):
+    fn = IMAGE_METRICS[name]
+    y = np.random.default_rng(5).uniform(0.0, 1.0, size=(16, 16, 3))
+    bad = y.copy()
+    bad[3, 4, 1] = math.nan
+    with pytest.raises(ValueError, match=r"x \(estimate\) has 1 non-finite"):
+        fn(bad, y)
+    with pytest.raises(ValueError, match=r"y \(reference\) has 1 non-finite"):
+        fn(y, np.where(np.isnan(bad), math.inf, bad))
+    with pytest.raises(ValueError, match="shape mismatch"):
+        fn(y, y[:, :15])
 
 
 def test_mean_and_stderr():
