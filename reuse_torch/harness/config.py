@@ -21,8 +21,8 @@ needs no entry here. A complete, commented example::
       method: path                 #   the path tracer (the only unbiased reference)
       seed: 1000                   #   default 1000; must not be one of the run seeds
       spp: 1024                    #   default 1024; also max_depth, rr_depth, estimator (path defaults)
-    metrics: [rmse, relmse]        # optional, default [rmse, relmse]; also: mse, and rmse_indirect,
-                                   #   relmse_indirect, mse_indirect (on the indirect layer alone)
+    metrics: [rmse, relmse]        # optional, default [rmse, relmse]; also mse, ssim, psnr, flip, and each
+                                   #   with _indirect (rmse_indirect, ...: on the indirect layer alone)
     executor:                      # optional, default {type: local, workers: <cores>}
       type: local                  #   local: a process pool, one torch thread per worker
       workers: 2                   #   dask: distributed; serial: in this process (debugging)
@@ -80,8 +80,8 @@ from .sweeps import Point, RunGroup, check_run_count, expand_group, parse_group
 
 #: top-level keys a ``quick:`` section may override
 QUICK_TOP_KEYS = ("seeds", "resolution", "reference", "executor", "metrics")
-#: image metrics by name; ``<name>_indirect`` compares the indirect layers
-METRIC_BASES = ("rmse", "relmse", "mse")
+#: image metrics by name (:data:`reuse_torch.metrics.IMAGE_METRICS`); ``<name>_indirect`` compares the indirect layers
+METRIC_BASES = ("rmse", "relmse", "mse", "ssim", "psnr", "flip")
 METRIC_NAMES = tuple(f"{m}{s}" for s in ("", "_indirect") for m in METRIC_BASES)
 DEFAULT_METRICS = ("rmse", "relmse")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
@@ -375,6 +375,10 @@ def _experiment(source: Path, doc: dict, top: ConfigFile, scene_info, plugins: t
     if not NAME_RE.match(name):
         raise InputError(source, "name", f"the file's stem {name!r} is not a valid name; set name: explicitly")
     resolution = top.resolution or (scene.camera.width, scene.camera.height)
+    small = [m for m in top.metrics if m.split("_")[0] == "ssim"]
+    if small and min(resolution) < 11:
+        raise InputError(source, where("metrics"), f"{small[0]} needs images of at least 11x11 pixels (its window), "
+                                                   f"the resolution is {resolution[0]}x{resolution[1]}")
     reference = _reference(source, top.reference, where("reference"))
     if reference.seed in top.seeds:
         raise InputError(source, field_path(where("reference"), ["seed"]),

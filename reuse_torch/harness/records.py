@@ -37,9 +37,8 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
     ``relmse_indirect``, ``mse_indirect``) the ``indirect`` layers, the part
     the reuse methods reconstruct (direct light is estimated apart and not reused).
     """
-    from .. import metrics
+    from ..metrics import IMAGE_METRICS as fns
 
-    fns = {"rmse": metrics.rmse, "relmse": metrics.relmse, "mse": metrics.mse}
     out = {}
     for n in names:
         fn, _, part = n.partition("_")

@@ -40,8 +40,15 @@ from .runs import RunSpec, expand_runs, reference_id, run_paths
 
 #: layers averaged over seeds into the per-point images (besides the image and its variance)
 MEAN_LAYERS = ("heuristic", "allocation", "score", "support", "predicted_variance", "V", "C")
-METRIC_TITLES = {"rmse": "RMSE", "relmse": "relMSE", "mse": "MSE"}
+METRIC_TITLES = {"rmse": "RMSE", "relmse": "relMSE", "mse": "MSE", "ssim": "SSIM", "psnr": "PSNR (dB)",
+                 "flip": "HDR-FLIP"}
 MAX_VARIANCE_PANELS = 24
+
+
+def metric_title(m: str) -> str:
+    """``rmse_indirect`` -> ``RMSE (indirect)``."""
+    base, _, layer = m.partition("_")
+    return METRIC_TITLES.get(base, base) + (f" ({layer})" if layer else "")
 
 
 @dataclass
@@ -174,7 +181,7 @@ def render_markdown(exp: Experiment, stats: list[PointStats], failures: list[dic
         f"reference: `{r.method}` at {r.spp} spp, seed {r.seed}.", "",
     ]
     cols = ["method", "sampler", *exp.param_columns, "seeds", "samples spent", "time (s)",
-            *(METRIC_TITLES.get(m, m) for m in exp.metrics)]
+            *(metric_title(m) for m in exp.metrics)]
     lines.append("| " + " | ".join(cols) + " |")
     lines.append("|" + "|".join("---" if i < 2 + len(exp.param_columns) else "---:" for i in range(len(cols))) + "|")
     for ps in stats:
@@ -271,8 +278,8 @@ def plot_error(exp: Experiment, stats: list[PointStats], x: str, metric: str, pa
         xs_all += list(xv)
     xname = {"time_s": "render time per run (s)", "samples_spent": "samples spent per run"}[x]
     ax.set_xlabel(xname)
-    ax.set_ylabel(f"{METRIC_TITLES.get(metric, metric)} (mean ± s.e. over seeds)")
-    ax.set_title(f"{exp.name}: {METRIC_TITLES.get(metric, metric)} vs {xname.split(' per')[0]}")
+    ax.set_ylabel(f"{metric_title(metric)} (mean ± s.e. over seeds)")
+    ax.set_title(f"{exp.name}: {metric_title(metric)} vs {xname.split(' per')[0]}")
     if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
         ax.set_xscale("log")
     ax.grid(True, alpha=0.3)
