@@ -112,3 +112,33 @@ def test_readme_plugins_from_a_config_run_in_worker_processes(plugin_dir):
     ao_rows = [dict(zip(header, r.split(","))) for r in rows[1:] if ",ao," in r]
     assert {r["spp"] for r in ao_rows} == {"2", "4"} and all(r["samples_spent"] for r in ao_rows)
     assert np.isfinite([float(r["rmse"]) for r in ao_rows]).all()
+
+
+#: flags whose values set the work, forced to CI size (the commands are otherwise run as written)
+CI_RATES = {"--spp": "2", "--n": "8", "--n1": "4", "--n2": "8", "--gather-rays": "4", "--mp": "2", "--m1": "2"}
+
+
+def ci_sized(argv: list[str]) -> list[str]:
+    out, it = [], iter(argv)
+    for tok in it:
+        out.append(tok)
+        if tok in CI_RATES:
+            next(it)
+            out.append(CI_RATES[tok])
+    return out
+
+
+def test_every_readme_render_and_list_command_runs(plugin_dir, capsys):
+    """Each `reuse-torch render` / `list` command of the README, as written but at 16x16 and CI rates."""
+    root = README.parent
+    cmds = [c[1:] for c in shell_commands() if c[0].endswith("reuse-torch") and c[1] in ("render", "list")]
+    assert len(cmds) >= 8
+    for argv in cmds:
+        argv = [str(root / a) if a.startswith("configs/") else a for a in ci_sized(argv)]
+        if "--help" in argv:
+            with pytest.raises(SystemExit) as e:
+                cli.main(argv)
+            assert e.value.code == 0, argv
+            continue
+        extra = ["--width", "16", "--height", "16", "--out", str(plugin_dir / "out"), "-qq"] if argv[0] == "render" else []
+        assert cli.main(argv + extra) == 0, (argv, capsys.readouterr().err)
