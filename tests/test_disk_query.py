@@ -1,4 +1,4 @@
-"""Tests for reuse_torch.reuse.disk_query: the numba BVH query against the brute force (ilfr.md pass 2)."""
+"""Tests for reuse_torch.reuse.disk_query: the numba BVH query against the brute force (README, Method M6)."""
 
 from __future__ import annotations
 
@@ -10,22 +10,12 @@ import pytest
 import torch
 from scipy.spatial import Delaunay
 
-from reuse_torch.reuse.disk_query import (
-    _F,
-    _N,
-    _R,
-    HULL_SHRINK,
-    _bf_covers,
-    _covers,
-    build_disk_bvh,
-    cornell_like_points,
-    cornell_like_samples,
-    query_disks,
-    query_disks_bruteforce,
-    cosine_directions,
-    query_disks_segments,
-)
+from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments
+from reuse_torch.reuse.disk_query import _F, _N, _R, HULL_SHRINK, _covers, query_disks
 from reuse_torch.reuse.disks import compute_radii
+
+from .oracles import _bf_covers, query_disks_bruteforce
+from .synthetic import cornell_like_points, cornell_like_samples, cosine_directions
 
 EPS = 1e-4
 COUNTERS = ("num_hits", "num_culled", "num_merged", "num_small_accepted", "num_zero_weight")

@@ -1,4 +1,4 @@
-"""Tests for reuse_torch.reuse.disks: ILFR disk radii (ilfr.md, "Disk radius")."""
+"""Tests for reuse_torch.reuse.disks: ILFR disk radii (README, Method M6, radii)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from reuse_torch.reuse.disk_query import cornell_like_samples
-from reuse_torch.reuse.disks import compute_radii, compute_radii_bruteforce, knn_radii, shrink_radii
+from reuse_torch.reuse.disks import compute_radii, knn_radii, shrink_radii
+
+from .oracles import compute_radii_bruteforce
+from .synthetic import cornell_like_samples
 
 EPS = 1e-3
 

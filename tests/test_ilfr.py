@@ -8,11 +8,12 @@ import torch
 
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path
-from reuse_torch.reuse.matrices import LUMA, aggregate_pixels, heuristic_bruteforce
+from reuse_torch.reuse.matrices import LUMA, aggregate_pixels
 from reuse_torch.scene import builtin_scene
 from reuse_torch.tracer import Tracer
 
 from .conftest import furnace_scene
+from .oracles import heuristic_bruteforce
 
 # ----------------------------------------------------------------------------- matrices
 def random_rays(rs, P: int, N: int, M: int, p_unsupported: float = 0.2):

@@ -33,7 +33,8 @@ import torch
 from pydantic import Field
 
 from .. import rng
-from ..reuse.disk_query import build_disk_bvh, query_disks
+from ..reuse.bvh import build_disk_bvh
+from ..reuse.disk_query import query_disks
 from ..reuse.disks import compute_radii
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..sampling import cosine_hemisphere

@@ -1,4 +1,4 @@
-"""ILFR disk radii (ilfr.md, "Disk radius").
+"""ILFR disk radii (README, Method M6, radii).
 
 Each pass-1 sample k becomes a disk of centre h_k, normal n_k (facing its
 origin o_k) and radius R_k:
@@ -34,7 +34,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reuse_torch.reuse.disk_query import _as_f64, build_disk_bvh, query_disks_segments, segment_directions
+from .buffers import as_f64
+from .bvh import build_disk_bvh, query_disks_segments
 
 K_NEIGHBOURS = 12
 ANISOTROPY = 3.0
@@ -91,8 +92,8 @@ def knn_radii(centres, normals, k: int = K_NEIGHBOURS, anisotropy: float = ANISO
     Euclidean ball of radius D, which holds every point closer than D.
     M < k uses all M points.
     """
-    h = _as_f64(centres, "centres")
-    n = _as_f64(normals, "normals")
+    h = as_f64(centres, "centres")
+    n = as_f64(normals, "normals")
     m = len(h)
     if m == 0:
         return np.zeros(0)
@@ -120,10 +121,10 @@ def shrink_radii(centres, normals, origins, radii, eps: float) -> np.ndarray:
 
     Crossings are found with the BVH of :mod:`disk_query` built on the input radii.
     """
-    h = _as_f64(centres, "centres")
-    n = _as_f64(normals, "normals")
-    o = _as_f64(origins, "origins")
-    r = _as_f64(radii, "radii", cols=None).copy()
+    h = as_f64(centres, "centres")
+    n = as_f64(normals, "normals")
+    o = as_f64(origins, "origins")
+    r = as_f64(radii, "radii", cols=None).copy()
     if len(h) < 2:
         return r
     seg = query_disks_segments(build_disk_bvh(h, n, r), o, h, eps)
@@ -143,9 +144,9 @@ def compute_radii(centres, normals, origins, eps: float, k: int = K_NEIGHBOURS,
     """
     if not eps > 0:
         raise ValueError(f"eps must be > 0, got {eps}")
-    h = _as_f64(centres, "centres")
-    n = _as_f64(normals, "normals")
-    o = _as_f64(origins, "origins")
+    h = as_f64(centres, "centres")
+    n = as_f64(normals, "normals")
+    o = as_f64(origins, "origins")
     if not (len(h) == len(n) == len(o)):
         raise ValueError(f"centres, normals, origins disagree on M: {len(h)}, {len(n)}, {len(o)}")
     r = knn_radii(h, n, k, anisotropy)
@@ -153,47 +154,3 @@ def compute_radii(centres, normals, origins, eps: float, k: int = K_NEIGHBOURS,
         r = np.minimum(r, r_max)
     r = np.maximum(r, eps)
     return np.maximum(shrink_radii(h, n, o, r, eps), eps)
-
-
-def compute_radii_bruteforce(centres, normals, origins, eps: float, k: int = K_NEIGHBOURS,
-                             anisotropy: float = ANISOTROPY, r_max: float | None = None) -> np.ndarray:
-    """The same radii by O(M^2) numpy: all pairs for the KNN step, every segment against every disk."""
-    h = _as_f64(centres, "centres")
-    n = _as_f64(normals, "normals")
-    o = _as_f64(origins, "origins")
-    m = len(h)
-    if m == 0:
-        return np.zeros(0)
-    k = min(int(k), m)
-    # step 1: full [M, M] distance tables, k-th in (d2, index) order per row
-    every = np.arange(m)
-    cand = np.broadcast_to(every, (m, m))
-    d2, e2 = _aniso_d2_dense(h, n, float(anisotropy) ** 2 - 1.0)
-    r = np.sqrt(e2[every, np.lexsort((cand, d2), axis=-1)[:, k - 1]])
-    if r_max is not None:
-        r = np.minimum(r, r_max)
-    r = np.maximum(r, eps)
-    # step 3: segment j (rows) against disk i (columns)
-    w, length = segment_directions(o, h)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        den = w[:, None, 0] * n[None, :, 0] + w[:, None, 1] * n[None, :, 1] + w[:, None, 2] * n[None, :, 2]
-        hx, hy, hz = (h[None, :, a] - o[:, None, a] for a in range(3))
-        t = (hx * n[None, :, 0] + hy * n[None, :, 1] + hz * n[None, :, 2]) / den
-        qx = o[:, None, 0] + t * w[:, None, 0] - h[None, :, 0]
-        qy = o[:, None, 1] + t * w[:, None, 1] - h[None, :, 1]
-        qz = o[:, None, 2] + t * w[:, None, 2] - h[None, :, 2]
-        dist = np.sqrt(qx * qx + qy * qy + qz * qz)
-        cross = (den != 0) & (t > eps) & (t < (length - eps)[:, None]) & (dist / r[None, :] < 1.0)
-    cross[every, every] = False
-    shrunk = np.where(cross, dist, np.inf).min(axis=0)
-    return np.maximum(np.minimum(r, shrunk), eps)
-
-
-def _aniso_d2_dense(h: np.ndarray, n: np.ndarray, a2m1: float):
-    """[M, M] anisotropic and Euclidean squared distances, row = the sample whose frame is used."""
-    dx = h[None, :, 0] - h[:, None, 0]
-    dy = h[None, :, 1] - h[:, None, 1]
-    dz = h[None, :, 2] - h[:, None, 2]
-    e2 = dx * dx + dy * dy + dz * dz
-    dn = dx * n[:, None, 0] + dy * n[:, None, 1] + dz * n[:, None, 2]
-    return e2 + a2m1 * (dn * dn), e2

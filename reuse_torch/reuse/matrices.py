@@ -1,6 +1,6 @@
 """Pixel-level reuse matrices A and B, the image I = direct + A psi / N_s, and the variance split.
 
-method.md, sections 2-4 (the seed paper's eqs. 1-9). Reconstruction ray i
+README, Methods M2-M4 (the seed paper's eqs. 1-9). Reconstruction ray i
 of pixel p combines cached samples with weights w_{p,i,k} = c_{p,i} u_{p,i,k}
 (c = rho at the primary hit, per RGB channel; u the reconstruction weights).
 Aggregated per pixel,
@@ -238,7 +238,7 @@ def aggregate_pixels(
     c_{p,i}; supported [R] bool says which rays count in N_s (a ray that sees
     no surface is supported with value 0). ``fallback`` = (ptr [P+1], sample
     index, rho_o [., 3], pass-1 ray count [P]) of each pixel's own pass-1
-    samples, used where no ray is supported (ilfr.md step 6).
+    samples, used where no ray is supported (README, Method M6, step 6).
     """
     P = (len(ray_ptr) - 1) // rays_per_pixel
     fb_ptr, fb_idx, fb_rho, fb_count = fallback
@@ -261,15 +261,3 @@ def _mask_prefixes(starts: np.ndarray, lengths: np.ndarray, total: int) -> np.nd
     np.add.at(delta, starts, 1)
     np.add.at(delta, starts + lengths, -1)
     return np.cumsum(delta[:-1]) > 0
-
-
-def heuristic_bruteforce(w: np.ndarray) -> float:
-    """H_p by the paper's double sum, eq. (8): sum_k sum_i sum_{j != i} w_{i,k} w_{j,k}; w [N, M]. O(N^2 M)."""
-    N, M = w.shape
-    total = 0.0
-    for k in range(M):
-        for i in range(N):
-            for j in range(N):
-                if i != j:
-                    total += w[i, k] * w[j, k]
-    return total

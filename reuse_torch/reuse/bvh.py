@@ -1,0 +1,331 @@
+"""The disk BVH: every disk a ray or a segment crosses (README, Method M6, query step 1).
+
+A BVH over the disks' exact bounding boxes (leaves of 16), compiled with
+numba and parallel over rays: the fastest of the exact approaches measured
+(README, Method M13). Its traversal, :func:`collect_hits`, is step 1 of the
+pass-2 disk query (:mod:`reuse_torch.reuse.disk_query`) and answers the
+segment query that shrinks the radii (:func:`query_disks_segments`; README,
+Method M6, "radii").
+
+Notation (shapes in brackets): M disks with centres h [M, 3], unit normals
+n [M, 3], radii R [M]; a ray has origin x [3] and unit direction w [3]; it
+crosses disk k at t = ((h - x).n) / (w.n), q = x + t w, with f = |q - h| / R < 1.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from .buffers import as_f64, assemble_rows, next_pow2
+
+LEAF_SIZE = 16
+#: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
+BATCH_RAYS = 65536
+#: rays per parallel work item: buffers are allocated once per chunk, not per ray
+CHUNK = 128
+#: traversal stack; a median-split BVH over M disks is at most log2(M) + 2 deep
+STACK = 128
+
+
+class DiskBVH(NamedTuple):
+    """A BVH over disk bounding boxes, leaves of <= LEAF_SIZE disks.
+
+    Disks are stored in leaf order ("slots"); ``disk_index[slot]`` is the
+    caller's index. Node arrays have N rows; a leaf has ``left == -1`` and
+    owns slots ``start .. start + count``.
+    """
+
+    node_lo: np.ndarray  # [N, 3] float64
+    node_hi: np.ndarray  # [N, 3] float64
+    left: np.ndarray  # [N] int64, -1 for leaves
+    right: np.ndarray  # [N] int64
+    start: np.ndarray  # [N] int64
+    count: np.ndarray  # [N] int64
+    centres: np.ndarray  # [M, 3] float64, slot order
+    normals: np.ndarray  # [M, 3] float64, slot order
+    radii: np.ndarray  # [M] float64, slot order
+    disk_index: np.ndarray  # [M] int64, slot -> caller's disk index
+
+    @property
+    def num_disks(self) -> int:
+        return int(self.radii.shape[0])
+
+
+class SegmentQueryResult(NamedTuple):
+    """Disks crossed strictly inside each segment (CSR, unordered within a row)."""
+
+    seg_ptr: np.ndarray  # [S + 1] int64
+    disk_idx: np.ndarray  # [nnz] int64
+    t: np.ndarray  # [nnz] float64, distance along the segment
+    dist: np.ndarray  # [nnz] float64, |q - h| in the disk's plane
+
+
+# ----------------------------------------------------------------------------
+# Construction
+# ----------------------------------------------------------------------------
+
+
+def disk_bounds(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact AABBs of disks: h +- R sqrt(1 - n_axis^2) per axis. Returns (lo, hi), [M, 3] each.
+
+    The boxes are padded by 1e-9 of the scene scale: the slab test then never
+    rejects a box whose disk is hit, whatever its rounding (walls of a
+    Cornell box give boxes of zero thickness).
+    """
+    ext = radii[:, None] * np.sqrt(np.clip(1.0 - normals * normals, 0.0, None))
+    scale = (np.abs(centres).max() if len(centres) else 0.0) + (radii.max() if len(radii) else 0.0)
+    pad = 1e-9 * (scale + radii[:, None]) + 1e-300
+    return centres - ext - pad, centres + ext + pad
+
+
+@njit(cache=True)
+def _build_bvh(lo, hi, cent, leaf_size):
+    """Top-down median split on the widest centroid axis. Returns node arrays and the slot order."""
+    m = lo.shape[0]
+    half_leaf = max(1, (leaf_size + 1) // 2)  # every split leaves >= half_leaf disks per child
+    max_nodes = 2 * (m // half_leaf + 1) + 1
+    node_lo = np.empty((max_nodes, 3))
+    node_hi = np.empty((max_nodes, 3))
+    left = np.full(max_nodes, -1, np.int64)
+    right = np.full(max_nodes, -1, np.int64)
+    start = np.zeros(max_nodes, np.int64)
+    count = np.zeros(max_nodes, np.int64)
+    order = np.arange(m)
+    st_node = np.empty(STACK, np.int64)
+    st_s = np.empty(STACK, np.int64)
+    st_e = np.empty(STACK, np.int64)
+    st_node[0], st_s[0], st_e[0] = 0, 0, m
+    sp, n_nodes = 1, 1
+    while sp > 0:
+        sp -= 1
+        node, s, e = st_node[sp], st_s[sp], st_e[sp]
+        cmin = np.full(3, np.inf)
+        cmax = np.full(3, -np.inf)
+        for a in range(3):
+            node_lo[node, a] = np.inf
+            node_hi[node, a] = -np.inf
+        for i in range(s, e):
+            d = order[i]
+            for a in range(3):
+                node_lo[node, a] = min(node_lo[node, a], lo[d, a])
+                node_hi[node, a] = max(node_hi[node, a], hi[d, a])
+                cmin[a] = min(cmin[a], cent[d, a])
+                cmax[a] = max(cmax[a], cent[d, a])
+        if e - s <= leaf_size:
+            start[node], count[node] = s, e - s
+            continue
+        axis = 0
+        for a in range(1, 3):
+            if cmax[a] - cmin[a] > cmax[axis] - cmin[axis]:
+                axis = a
+        keys = np.empty(e - s)
+        for i in range(s, e):
+            keys[i - s] = cent[order[i], axis]
+        perm = np.argsort(keys, kind="mergesort")
+        seg = order[s:e].copy()
+        for i in range(e - s):
+            order[s + i] = seg[perm[i]]
+        mid = (s + e) // 2
+        lchild, rchild = n_nodes, n_nodes + 1
+        n_nodes += 2
+        left[node], right[node] = lchild, rchild
+        st_node[sp], st_s[sp], st_e[sp] = rchild, mid, e
+        st_node[sp + 1], st_s[sp + 1], st_e[sp + 1] = lchild, s, mid
+        sp += 2
+    return (node_lo[:n_nodes].copy(), node_hi[:n_nodes].copy(), left[:n_nodes].copy(),
+            right[:n_nodes].copy(), start[:n_nodes].copy(), count[:n_nodes].copy(), order)
+
+
+def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskBVH:
+    """BVH over disks (centres [M, 3], unit normals [M, 3], radii [M]); numpy or torch input."""
+    h = as_f64(centres, "centres")
+    n = as_f64(normals, "normals")
+    r = as_f64(radii, "radii", cols=None)
+    m = h.shape[0]
+    if n.shape[0] != m or r.shape[0] != m:
+        raise ValueError(f"centres, normals, radii disagree on M: {m}, {n.shape[0]}, {r.shape[0]}")
+    if not (np.isfinite(h).all() and np.isfinite(n).all() and np.isfinite(r).all()):
+        raise ValueError("disk data must be finite")
+    if (r < 0).any():
+        raise ValueError("radii must be >= 0")
+    if m == 0:
+        z3, z1 = np.zeros((0, 3)), np.zeros(0, np.int64)
+        return DiskBVH(z3, z3, z1, z1, z1, z1, z3, z3, np.zeros(0), z1)
+    lo, hi = disk_bounds(h, n, r)
+    node_lo, node_hi, left, right, start, count, order = _build_bvh(lo, hi, h, int(leaf_size))
+    return DiskBVH(node_lo, node_hi, left, right, start, count,
+                   np.ascontiguousarray(h[order]), np.ascontiguousarray(n[order]),
+                   np.ascontiguousarray(r[order]), order.astype(np.int64))
+
+
+def bvh_args(bvh: DiskBVH):
+    return (bvh.node_lo, bvh.node_hi, bvh.left, bvh.right, bvh.start, bvh.count,
+            bvh.centres, bvh.normals, bvh.radii, bvh.disk_index)
+
+
+# ----------------------------------------------------------------------------
+# Traversal: every disk crossed at tmin < t < tmax (step 1)
+# ----------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _safe_inv(d):
+    # a zero direction component gives huge, not infinite, slab distances: no inf * 0 = nan
+    if abs(d) > 1e-30:
+        return 1.0 / d
+    return 1e30 if d >= 0.0 else -1e30
+
+
+@njit(cache=True, inline="always")
+def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmax):
+    """Slab test of the ray x + t w, 0 <= t <= tmax, against node's box; oi* = x * (1 / w)."""
+    t0, t1 = lo[node, 0] * ix - oix, hi[node, 0] * ix - oix
+    tn, tf = min(t0, t1), max(t0, t1)
+    t0, t1 = lo[node, 1] * iy - oiy, hi[node, 1] * iy - oiy
+    tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
+    t0, t1 = lo[node, 2] * iz - oiz, hi[node, 2] * iz - oiz
+    tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
+    return max(tn, 0.0) <= min(tf, tmax)
+
+
+@njit(cache=True, error_model="numpy")
+def collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
+                  ox, oy, oz, wx, wy, wz, tmin, tmax, stack,
+                  hit_slot, hit_t, hit_f, hit_dist, cap):
+    """Step 1 for one ray or segment: store up to ``cap`` hits, return the true number.
+
+    A hit is a disk slot with tmin < t < tmax and f = |q - h| / R < 1, where
+    t = ((h - x).n) / (w.n) and q = x + t w.
+    """
+    if node_lo.shape[0] == 0:
+        return 0
+    ix, iy, iz = _safe_inv(wx), _safe_inv(wy), _safe_inv(wz)
+    oix, oiy, oiz = ox * ix, oy * iy, oz * iz
+    n_hits = 0
+    sp = 0
+    if _box_hit(node_lo, node_hi, 0, oix, oiy, oiz, ix, iy, iz, tmax):
+        stack[0] = 0
+        sp = 1
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        if left[node] >= 0:
+            lc, rc = left[node], right[node]
+            if _box_hit(node_lo, node_hi, lc, oix, oiy, oiz, ix, iy, iz, tmax):
+                stack[sp] = lc
+                sp += 1
+            if _box_hit(node_lo, node_hi, rc, oix, oiy, oiz, ix, iy, iz, tmax):
+                stack[sp] = rc
+                sp += 1
+            continue
+        for slot in range(start[node], start[node] + count[node]):
+            nx, ny, nz = dn[slot, 0], dn[slot, 1], dn[slot, 2]
+            denom = wx * nx + wy * ny + wz * nz
+            t = ((dc[slot, 0] - ox) * nx + (dc[slot, 1] - oy) * ny + (dc[slot, 2] - oz) * nz) / denom
+            if not (t > tmin and t < tmax) or denom == 0.0:  # w.n = 0 gives t = +-inf or nan: no hit
+                continue
+            qx = ox + t * wx - dc[slot, 0]
+            qy = oy + t * wy - dc[slot, 1]
+            qz = oz + t * wz - dc[slot, 2]
+            dist = math.sqrt(qx * qx + qy * qy + qz * qz)
+            f = dist / dr[slot]
+            if f < 1.0:
+                if n_hits < cap:
+                    hit_slot[n_hits] = slot
+                    hit_t[n_hits] = t
+                    hit_f[n_hits] = f
+                    hit_dist[n_hits] = dist
+                n_hits += 1
+    return n_hits
+
+
+# ----------------------------------------------------------------------------
+# The segment query (the shrink step of the radii)
+# ----------------------------------------------------------------------------
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _segment_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
+                    orig, dirs, tmin, tmax, cap, out_idx, out_t, out_dist, out_cnt):
+    """Step-1 hits with tmin < t < tmax[i] for segments [S]; out_cnt[i] is the true count."""
+    n_seg = orig.shape[0]
+    n_chunks = (n_seg + CHUNK - 1) // CHUNK
+    for c in prange(n_chunks):
+        stack = np.empty(STACK, np.int64)
+        hit_slot = np.empty(cap, np.int64)
+        hit_t = np.empty(cap)
+        hit_f = np.empty(cap)
+        hit_dist = np.empty(cap)
+        for s in range(c * CHUNK, min(n_seg, (c + 1) * CHUNK)):
+            n_hits = collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
+                                   orig[s, 0], orig[s, 1], orig[s, 2], dirs[s, 0], dirs[s, 1], dirs[s, 2],
+                                   tmin, tmax[s], stack, hit_slot, hit_t, hit_f, hit_dist, cap)
+            out_cnt[s] = n_hits
+            for i in range(min(n_hits, cap)):
+                out_idx[s, i] = didx[hit_slot[i]]
+                out_t[s, i] = hit_t[i]
+                out_dist[s, i] = hit_dist[i]
+
+
+def segment_directions(origins: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions [S, 3] and lengths [S] of segments origins -> ends (zero length: w = +x)."""
+    d = ends - origins
+    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+    w = np.zeros_like(d)
+    w[:, 0] = 1.0
+    nz = length > 0
+    w[nz] = d[nz] / length[nz, None]
+    return w, length
+
+
+def query_disks_segments(bvh: DiskBVH, origins, ends, eps: float, *, cap: int = 64,
+                         batch: int = BATCH_RAYS) -> SegmentQueryResult:
+    """Every disk a segment origins [S, 3] -> ends [S, 3] crosses strictly inside.
+
+    Crossing: eps < t < |end - origin| - eps and f = |q - h| / R < 1, with the
+    radii the BVH was built with (README, Method M6, radii, the shrink step).
+    Same traversal as :func:`query_disks`; overflowing rows are re-run.
+    """
+    o = as_f64(origins, "origins")
+    e = as_f64(ends, "ends")
+    if o.shape != e.shape:
+        raise ValueError(f"origins {o.shape} and ends {e.shape} differ")
+    w, length = segment_directions(o, e)
+    tmax = length - eps
+    n = o.shape[0]
+    counts = np.zeros(n, np.int64)
+    pieces = ([], [], [])
+    args = bvh_args(bvh)
+
+    def run(oo, ww, tt, c):
+        k = oo.shape[0]
+        out_idx, out_t, out_d = np.empty((k, c), np.int64), np.empty((k, c)), np.empty((k, c))
+        out_cnt = np.empty(k, np.int64)
+        _segment_kernel(*args, oo, ww, float(eps), tt, int(c), out_idx, out_t, out_d, out_cnt)
+        return out_idx, out_t, out_d, out_cnt
+
+    for b0 in range(0, n, batch):
+        sl = slice(b0, min(n, b0 + batch))
+        idx, tt, dd, cnt = run(o[sl], w[sl], tmax[sl], cap)
+        retry_rows = np.flatnonzero(cnt > cap)
+        r_idx, r_t, r_d = np.empty((0, 1), np.int64), np.empty((0, 1)), np.empty((0, 1))
+        if len(retry_rows):
+            c2 = next_pow2(int(cnt[retry_rows].max()))
+            r_idx, r_t, r_d, r_cnt = run(o[sl][retry_rows], w[sl][retry_rows], tmax[sl][retry_rows], c2)
+            if (r_cnt > c2).any():
+                raise RuntimeError("segment query: a re-run segment overflowed a buffer sized from its hit count")
+        # two passes of the same scatter: (idx, t) then (idx, dist)
+        _, a, b = assemble_rows(cnt, (idx, tt), retry_rows, (r_idx, r_t))
+        _, _, d = assemble_rows(cnt, (idx, dd), retry_rows, (r_idx, r_d))
+        pieces[0].append(a)
+        pieces[1].append(b)
+        pieces[2].append(d)
+        counts[sl] = cnt
+    seg_ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=seg_ptr[1:])
+    cat = [np.concatenate(p) if p else np.zeros(0) for p in pieces]
+    return SegmentQueryResult(seg_ptr, cat[0].astype(np.int64), cat[1], cat[2])
