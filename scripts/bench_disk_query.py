@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository r
 
 from reuse_torch.reuse.bvh import build_disk_bvh  # noqa: E402
 from reuse_torch.reuse.disk_query import query_disks  # noqa: E402
-from reuse_torch.reuse.disks import compute_radii  # noqa: E402
+from reuse_torch.reuse.radii import compute_radii  # noqa: E402
 from tests.oracles import query_disks_bruteforce  # noqa: E402
 from tests.synthetic import cornell_like_points, cornell_like_samples, cosine_directions  # noqa: E402
 

@@ -19,7 +19,7 @@ import numpy as np
 from reuse_torch.reuse.buffers import as_f64
 from reuse_torch.reuse.bvh import segment_directions
 from reuse_torch.reuse.disk_query import _TWO_PI, CONFLICT_EPS, HULL_SHRINK, SMALL_SURFACE_LIMIT, DiskQueryResult
-from reuse_torch.reuse.disks import ANISOTROPY, K_NEIGHBOURS
+from reuse_torch.reuse.radii import ANISOTROPY, K_NEIGHBOURS
 
 
 # ----------------------------------------------------------------------------

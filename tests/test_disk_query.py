@@ -12,7 +12,7 @@ from scipy.spatial import Delaunay
 
 from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments
 from reuse_torch.reuse.disk_query import _F, _N, _R, HULL_SHRINK, _covers, query_disks
-from reuse_torch.reuse.disks import compute_radii
+from reuse_torch.reuse.radii import compute_radii
 
 from .oracles import _bf_covers, query_disks_bruteforce
 from .synthetic import cornell_like_points, cornell_like_samples, cosine_directions

@@ -1,4 +1,4 @@
-"""Tests for reuse_torch.reuse.disks: ILFR disk radii (README, Method M6, radii)."""
+"""Tests for reuse_torch.reuse.radii: ILFR disk radii (README, Method M6, radii)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from reuse_torch.reuse.disks import compute_radii, knn_radii, shrink_radii
+from reuse_torch.reuse.radii import compute_radii, knn_radii, shrink_radii
 
 from .oracles import compute_radii_bruteforce
 from .synthetic import cornell_like_samples
@@ -51,21 +51,21 @@ def test_knn_exact_when_anisotropic_neighbours_are_far_in_euclidean_order(shape)
 
 def test_knn_ball_fallback_is_exact(monkeypatch):
     """Rows still unsure after the largest candidate set are redone over a Euclidean ball."""
-    import reuse_torch.reuse.disks as disks
+    import reuse_torch.reuse.radii as radii
 
     rng = np.random.default_rng(5)
     h, n = rng.random((800, 3)), unit(rng.normal(size=(800, 3)))
     reference = knn_radii(h, n)
-    monkeypatch.setattr(disks, "_KNN_MAX_CAND", 16)  # a single pass of 3k + 4 candidates, then balls
+    monkeypatch.setattr(radii, "_KNN_MAX_CAND", 16)  # a single pass of 3k + 4 candidates, then balls
     calls = []
 
-    class CountingTree(disks.cKDTree):
+    class CountingTree(radii.cKDTree):
         def query_ball_point(self, *args, **kwargs):
             calls.append(1)
             return super().query_ball_point(*args, **kwargs)
 
-    monkeypatch.setattr(disks, "cKDTree", CountingTree)
-    np.testing.assert_array_equal(disks.knn_radii(h, n), reference)
+    monkeypatch.setattr(radii, "cKDTree", CountingTree)
+    np.testing.assert_array_equal(radii.knn_radii(h, n), reference)
     assert len(calls) > 10
 
 

@@ -8,6 +8,7 @@ import torch
 
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path
+from reuse_torch.reuse.disks import Disks
 from reuse_torch.reuse.matrices import LUMA, aggregate_pixels
 from reuse_torch.scene import builtin_scene
 from reuse_torch.tracer import Tracer
@@ -185,7 +186,7 @@ def test_deterministic_by_seed_however_chunked(cornell16):
     samples = ilfr.sample_indirect(scene, tracer, np.full(256, 2), 9, samples_per_chunk=97)
     samples_ref = ilfr.sample_indirect(scene, tracer, np.full(256, 2), 9)
     assert np.array_equal(samples.psi, samples_ref.psi)
-    disks = ilfr.Disks.build(samples, scene.epsilon)
+    disks = Disks.build(samples, scene.epsilon)
     r1 = ilfr.reconstruct(scene, tracer, disks, 16, 9, rays_per_chunk=16 * 7)
     r2 = ilfr.reconstruct(scene, tracer, disks, 16, 9)
     assert np.array_equal(r1.terms.indirect, r2.terms.indirect) and np.array_equal(r1.direct, r2.direct)

@@ -31,14 +31,14 @@ from ..errors import InputError
 from ..film import Render, image_layers
 from ..params import Count, NonNegative, Parameters, Rate
 from ..progress import NO_PROGRESS, Progress, as_progress
+from ..reuse.disks import Disks
+from ..reuse.samples import IndirectSamples
 from ..samplers import Sampler, SamplerChoice, Stage1, allocate, get_sampler, pixel_moments, requirements
 from ..scene.scene import Scene
 from ..tracer import Tracer
 from .base import Method, register_method
-from .ilfr import (
-    Disks, IndirectSamples, ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter, sample_indirect,
-    sample_variance,
-)
+from .ilfr import ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter, sample_indirect, sample_variance
+
 
 class AdaptiveParams(Parameters):
     """Parameters of two-stage adaptive ILFR (README, Method M5; the seed paper's section 3.4)."""
@@ -132,7 +132,7 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
 
 
 def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fraction: float = 0.05) -> dict:
-    """z_min, z_max [P] from the pass-1 segment lengths |h - o| and the footprint d [P] (aaf.md).
+    """z_min, z_max [P] from the pass-1 segment lengths |h - o| and the footprint d [P] (README, Method M8).
 
     z_min = max(z_floor, min_k |h_k - o_k|) with z_floor = 5 % of the scene
     size; pixels without samples get z_min = z_max = 0 (the geometric score skips them).

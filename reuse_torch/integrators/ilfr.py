@@ -1,14 +1,14 @@
 """Indirect light field reconstruction (ILFR) as sparse reuse matrices.
 
 Lehtinen, Aila, Laine, Durand, "Reconstructing the indirect light field for
-global illumination", ACM TOG 31(4), 2012, as specified in ``ilfr.md``, with
-the reconstruction written as I = direct + A psi / N_s (``method.md``).
+global illumination", ACM TOG 31(4), 2012, as specified in README, Method M6,
+with the reconstruction written as I = direct + A psi / N_s (README, Method M2).
 
 - Pass 1 (:func:`sample_indirect`): per pixel M_p jittered camera rays, one
   cosine-weighted secondary ray each; each secondary hit h becomes a disk
   (centre h, normal facing the origin o, value psi).
-- Radii (:func:`reuse_torch.reuse.disks.compute_radii`): 12 anisotropic
-  neighbours, shrunk by the empty pass-1 segments.
+- Disks (:class:`reuse_torch.reuse.disks.Disks`): radii from 12 anisotropic
+  neighbours, shrunk by the empty pass-1 segments, and a BVH over them.
 - Pass 2 (:func:`reconstruct`): N jittered rays per pixel; direct light at
   the primary hit by NEE; one cosine-weighted ray against the disks
   (:func:`reuse_torch.reuse.disk_query.query_disks`); the per-ray weights are
@@ -16,7 +16,7 @@ the reconstruction written as I = direct + A psi / N_s (``method.md``).
 - Recursive filtering (:func:`recursive_filter`, optional): psi_s <- direct_s
   + rho_s mean(L~ of 16 gather rays), Jacobi, ``passes`` times.
 
-One deliberate difference from ilfr.md, step 3 of pass 1: psi_k excludes the
+One deliberate difference from Method M6, step 3 of pass 1: psi_k excludes the
 emission at h. Pass 2 estimates all direct light at the primary hit by NEE,
 so a reconstruction ray that reached an emitter's disk would count that light
 twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
@@ -25,7 +25,7 @@ twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Annotated, Optional
 
 import numpy as np
@@ -33,10 +33,10 @@ import torch
 from pydantic import Field
 
 from .. import rng
-from ..reuse.bvh import build_disk_bvh
 from ..reuse.disk_query import query_disks
-from ..reuse.disks import compute_radii
+from ..reuse.disks import Disks
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
+from ..reuse.samples import SAMPLE_FIELDS, IndirectSamples
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
@@ -50,53 +50,6 @@ SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 1
 
 
 # --------------------------------------------------------------------------- pass 1
-@dataclass
-class IndirectSamples:
-    """The cached indirect light samples of pass 1 (the disks, before radii).
-
-    centre [M, 3] (h), normal [M, 3] (n_h, facing the origin), origin [M, 3]
-    (o), psi [M, 3] (radiance leaving h toward o, emission excluded),
-    psi_direct [M, 3] (its once-scattered part), rho_h [M, 3] (albedo at h),
-    rho_o [M, 3] (albedo at o), normal_o [M, 3] (normal at o, facing the
-    camera), cam_dist [M] (|o - camera|), pixel [M] int64 (source pixel), psi_var
-    [M, 3] or None (Var[psi_k] estimated from two independent sub-paths).
-    ``rays`` [P] int64 counts the pass-1 camera rays spawned per pixel (M_p,
-    escaped ones included); ``escaped`` the secondary rays that hit nothing.
-    """
-
-    centre: np.ndarray
-    normal: np.ndarray
-    origin: np.ndarray
-    psi: np.ndarray
-    psi_direct: np.ndarray
-    rho_h: np.ndarray
-    rho_o: np.ndarray
-    normal_o: np.ndarray
-    cam_dist: np.ndarray
-    pixel: np.ndarray
-    psi_var: np.ndarray | None
-    rays: np.ndarray
-    escaped: int = 0
-    primary_missed: int = 0
-    nonfinite: int = 0  # samples whose psi was NaN/Inf, zeroed
-
-    @property
-    def num_samples(self) -> int:
-        return len(self.pixel)
-
-    def pooled(self, other: "IndirectSamples") -> "IndirectSamples":
-        """Both sample sets as one (stage-1 and stage-2 samples pooled)."""
-        def cat(a, b):
-            return None if a is None or b is None else np.concatenate([a, b])
-        return IndirectSamples(**{k: cat(getattr(self, k), getattr(other, k)) for k in SAMPLE_FIELDS},
-                               rays=self.rays + other.rays, escaped=self.escaped + other.escaped,
-                               primary_missed=self.primary_missed + other.primary_missed,
-                               nonfinite=self.nonfinite + other.nonfinite)
-
-
-SAMPLE_FIELDS = ("centre", "normal", "origin", "psi", "psi_direct", "rho_h", "rho_o", "normal_o", "cam_dist", "pixel", "psi_var")
-
-
 def indirect_mask(scene: Scene, tracer: Tracer, rays_per_axis: int = 2) -> np.ndarray:
     """[P] bool: pixels whose footprint sees a surface with non-zero albedo.
 
@@ -131,7 +84,7 @@ def sample_indirect(
     progress: Progress = NO_PROGRESS,
     samples_per_chunk: int = 1 << 17,
 ) -> IndirectSamples:
-    """Pass 1: ``counts[p]`` indirect light samples from pixel p (ilfr.md, "Pass 1").
+    """Pass 1: ``counts[p]`` indirect light samples from pixel p (README, Method M6, pass 1).
 
     psi_k is the path-traced radiance leaving h_k toward o_k (NEE + MIS and
     Russian roulette from vertex ``rr_depth``), emission at h excluded (see the
@@ -193,7 +146,7 @@ def sample_indirect(
 
 
 def sample_variance(samples: IndirectSamples, k: int = 12) -> np.ndarray:
-    """s_k^2 [M, 3], an estimate of Var[psi_k] for the variance split (method.md, section 3).
+    """s_k^2 [M, 3], an estimate of Var[psi_k] for the variance split (README, Method M3).
 
     psi_k is random through its sub-path (given h_k) and through where h_k
     lands. The first part is the two-sub-path estimate ``psi_var``; the second
@@ -211,23 +164,6 @@ def sample_variance(samples: IndirectSamples, k: int = 12) -> np.ndarray:
         return samples.psi_var.copy()
     _, nb = cKDTree(samples.centre).query(samples.centre, k=min(k, M))
     return samples.psi_var + np.var(samples.psi[nb], axis=1, ddof=1)
-
-
-# --------------------------------------------------------------------------- disks
-@dataclass
-class Disks:
-    """Pass-1 samples with their radii [M] and the BVH over them."""
-
-    samples: IndirectSamples
-    radii: np.ndarray
-    bvh: object = field(repr=False, default=None)
-
-    @staticmethod
-    def build(samples: IndirectSamples, eps: float, r_max: float | None = None) -> "Disks":
-        s = samples
-        radii = compute_radii(s.centre, s.normal, s.origin, eps, r_max=r_max) if s.num_samples else np.zeros(0)
-        bvh = build_disk_bvh(s.centre, s.normal, radii) if s.num_samples else None
-        return Disks(s, radii, bvh)
 
 
 # --------------------------------------------------------------------------- pass 2
@@ -257,7 +193,7 @@ class Reconstruction:
 
 
 class _FallbackRows:
-    """Each pixel's own pass-1 samples as CSR rows (ilfr.md step 6), sorted by pixel once."""
+    """Each pixel's own pass-1 samples as CSR rows (README, Method M6, step 6), sorted by pixel once."""
 
     def __init__(self, samples: IndirectSamples):
         self.samples = samples
@@ -285,7 +221,7 @@ class SceneDiskQuery:
 
 
 def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float) -> SceneDiskQuery:
-    """The disk query (ilfr.md steps 1-6) of rays o, d [R, 3] that stay in the scene.
+    """The disk query (README, Method M6, steps 1-6) of rays o, d [R, 3] that stay in the scene.
 
     A ray that leaves the scene (one Embree query tells) sees the black sky:
     it is supported with L~ = 0 and needs no disk query. Pass 1 makes no
@@ -318,7 +254,7 @@ def reconstruct(
     progress: Progress = NO_PROGRESS,
     rays_per_chunk: int = 1 << 17,
 ) -> Reconstruction:
-    """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (ilfr.md, "Pass 2").
+    """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (README, Method M6, pass 2).
 
     Direct light at the primary hit x by NEE (and emission seen at x); one
     cosine-weighted ray from x against the disks (:func:`query_in_scene`). A
@@ -400,7 +336,7 @@ def recursive_filter(
     gather_rays: int = 16,
     passes: int = 1,
 ) -> np.ndarray:
-    """Filtered psi [M, 3] (ilfr.md, "Recursive filtering"): Jacobi updates
+    """Filtered psi [M, 3] (README, Method M6, recursive filtering): Jacobi updates
     psi_s <- direct_s + rho_s mean_{supported g} L~_g, with G gather rays per
     disk cast from h_s + eps n_s through the same disk query (a gather ray
     that leaves the scene counts, with L~ = 0, as in :func:`reconstruct`). The
