@@ -1,8 +1,8 @@
 """Sampling routines in torch (pbrt-v4 chapter A.5), vectorised over rays.
 
-The path tracer's per-vertex sampling is fused in numba (:mod:`reuse_torch.shading`);
-these serve the ILFR passes. Inputs and outputs are float64 torch tensors;
-``u`` are uniform numbers in [0, 1).
+The torch dialect; the numba kernels use :mod:`reuse_torch.numba_math`
+(the same basis and the same mapping, per ray). These serve the ILFR passes.
+Inputs and outputs are float64 torch tensors; ``u`` are uniform numbers in [0, 1).
 """
 
 from __future__ import annotations

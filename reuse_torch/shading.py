@@ -10,7 +10,7 @@ the textbook formulas:
 - next-event estimation: an emitter triangle chosen by power, a uniform point
   on it, solid-angle pdf p_w = p_A |x - y|^2 / |cos theta_y| (pbrt-v4 eq. 4.12);
 - Veach's power heuristic (Veach 1997, eq. 9.13) between NEE and cosine BSDF
-  sampling, pdf cos theta / pi;
+  sampling, pdf cos theta / pi (:func:`reuse_torch.numba_math.cosine_direction`);
 - Russian roulette with survival probability max(beta) (pbrt-v4 section 13.1.1);
 - ray origins offset off the surface by Waechter and Binder's method
   ("A fast and robust method for avoiding self-intersection", Ray Tracing
@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
+
+from .numba_math import cosine_direction
 
 INT_SCALE = 256.0
 ORIGIN = 1.0 / 32.0
@@ -160,18 +161,7 @@ def shade_vertices(
         # 3. cosine BSDF sampling (Malley's method) and Russian roulette; f cos / pdf = rho
         alive[r] = False
         if do_extend:
-            rad = math.sqrt(u[r, 3])
-            phi = 2.0 * math.pi * u[r, 4]
-            lx_, ly_, lz_ = rad * math.cos(phi), rad * math.sin(phi), math.sqrt(max(0.0, 1.0 - u[r, 3]))
-            # Duff et al. 2017 orthonormal basis around n
-            s = 1.0 if nz >= 0.0 else -1.0
-            a = -1.0 / (s + nz)
-            bb = nx * ny * a
-            tx, ty, tz = 1.0 + s * nx * nx * a, s * bb, -s * nx
-            bx, by, bz = bb, s + ny * ny * a, -ny
-            wx = lx_ * tx + ly_ * bx + lz_ * nx
-            wy = lx_ * ty + ly_ * by + lz_ * ny
-            wz = lx_ * tz + ly_ * bz + lz_ * nz
+            wx, wy, wz, cos_theta = cosine_direction(u[r, 3], u[r, 4], nx, ny, nz)
             q = 0.0
             for c in range(3):
                 next_beta[r, c] = beta[r, c] * albedo[f, c]
@@ -188,4 +178,4 @@ def shade_vertices(
                 next_o[r, 0] = offset_coord(pos[r, 0], nx, scale)
                 next_o[r, 1] = offset_coord(pos[r, 1], ny, scale)
                 next_o[r, 2] = offset_coord(pos[r, 2], nz, scale)
-                next_pdf[r] = max(lz_, 0.0) * INV_PI
+                next_pdf[r] = max(cos_theta, 0.0) * INV_PI

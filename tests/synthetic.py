@@ -8,6 +8,9 @@ the radii realistic inputs (walls, corners, occluders) at any size.
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from reuse_torch.sampling import cosine_hemisphere
 
 _BLOCKS = (((0.15, 0.0, 0.15), (0.45, 0.6, 0.45)), ((0.55, 0.0, 0.5), (0.85, 0.3, 0.8)))
 
@@ -38,15 +41,10 @@ def _trace_cornell_like(x, w):
 
 
 def cosine_directions(normal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Cosine-weighted unit directions [R, 3] about unit normals [R, 3]."""
+    """Cosine-weighted unit directions [R, 3] about unit normals [R, 3]: the library's
+    :func:`reuse_torch.sampling.cosine_hemisphere` on numpy input (u1, u2 drawn in that order)."""
     u1, u2 = rng.random(len(normal)), rng.random(len(normal))
-    r, phi = np.sqrt(u1), 2 * np.pi * u2
-    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u1)], 1)
-    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    t = np.cross(normal, helper)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    b = np.cross(normal, t)
-    return local[:, :1] * t + local[:, 1:2] * b + local[:, 2:3] * normal
+    return cosine_hemisphere(torch.from_numpy(np.stack([u1, u2], 1)), torch.from_numpy(normal)).numpy()
 
 
 def cornell_like_points(num: int, rng: np.random.Generator, eps: float = 1e-4):

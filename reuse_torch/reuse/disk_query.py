@@ -64,6 +64,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from ..numba_math import onb
 from .buffers import as_f64, assemble_rows, next_pow2
 from .bvh import BATCH_RAYS, CHUNK, STACK, DiskBVH, bvh_args, collect_hits
 
@@ -110,15 +111,6 @@ class DiskQueryResult(NamedTuple):
 # ----------------------------------------------------------------------------
 # Steps 2-5 on the hits of one ray
 # ----------------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _onb(nx, ny, nz):
-    """Two unit tangents orthogonal to the unit vector n (Duff et al. 2017)."""
-    sign = 1.0 if nz >= 0.0 else -1.0
-    a = -1.0 / (sign + nz)
-    b = nx * ny * a
-    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx), (b, sign + ny * ny * a, -ny)
 
 
 # Steps 2-5 work on the kept hits of one ray in depth order, gathered into
@@ -189,13 +181,13 @@ def _covers(lo, hi, sd, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
     for i in range(lo, hi):
         if sd[i, _F] < shrink:
             return True
-    e1, e2 = _onb(wx, wy, wz)
+    e1, e2 = onb(wx, wy, wz)
     for i in range(m):
         k = lo + i
         hx, hy, hz = sd[k, _C] - ox, sd[k, _C + 1] - oy, sd[k, _C + 2] - oz
         cx = hx * e1[0] + hy * e1[1] + hz * e1[2]
         cy = hx * e2[0] + hy * e2[1] + hz * e2[2]
-        ta, tb = _onb(sd[k, _N], sd[k, _N + 1], sd[k, _N + 2])
+        ta, tb = onb(sd[k, _N], sd[k, _N + 1], sd[k, _N + 2])
         rr = shrink * sd[k, _R]
         # footprint = c + cos(theta) U + sin(theta) V
         ux = rr * (ta[0] * e1[0] + ta[1] * e1[1] + ta[2] * e1[2])

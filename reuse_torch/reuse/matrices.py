@@ -27,7 +27,9 @@ import numba
 import numpy as np
 import torch
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+from ..color import LUMA
+from ..numba_math import luminance3
+
 
 
 @dataclass
@@ -142,7 +144,7 @@ def _row_terms(start, length, col, A, B, B_lum, n_support, psi, s2, indirect, he
             acc0 += A[e, 0] * psi[k, 0]
             acc1 += A[e, 1] * psi[k, 1]
             acc2 += A[e, 2] * psi[k, 2]
-            a_y = 0.2126 * A[e, 0] + 0.7152 * A[e, 1] + 0.0722 * A[e, 2]
+            a_y = luminance3(A[e, 0], A[e, 1], A[e, 2])
             h += max(a_y * a_y - B_lum[e], 0.0)
             if with_var:
                 for c in range(3):
@@ -164,7 +166,6 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
     unique disks from out_base[j] on (room for the larger of its entries and
     its fallback row); a pixel with no supported ray writes its fallback row instead.
     """
-    luma = (0.2126, 0.7152, 0.0722)
     for j in numba.prange(len(out_len)):
         r0, r1 = j * rays_per_pixel, (j + 1) * rays_per_pixel
         ns = 0
@@ -177,11 +178,10 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
             for t in range(n_fb):
                 e = fb_ptr[j] + t
                 out_col[base + t] = fb_idx[e]
-                y = 0.0
                 for c in range(3):
                     out_a[base + t, c] = fb_rho[e, c]
                     out_b[base + t, c] = fb_rho[e, c] ** 2
-                    y += luma[c] * fb_rho[e, c]
+                y = luminance3(fb_rho[e, 0], fb_rho[e, 1], fb_rho[e, 2])
                 out_bl[base + t] = y * y
             out_len[j] = n_fb
             n_support[j] = fb_count[j]
@@ -211,12 +211,11 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
                     out_b[base + n_out, c] = 0.0
                 out_bl[base + n_out] = 0.0
             r = ray_of[order[t]]
-            y = 0.0
+            w = (rho[r, 0] * weight[e], rho[r, 1] * weight[e], rho[r, 2] * weight[e])  # w_{p,i,k} = c_{p,i} u_{p,i,k}
             for c in range(3):
-                w = rho[r, c] * weight[e]
-                out_a[base + n_out, c] += w
-                out_b[base + n_out, c] += w * w
-                y += luma[c] * w
+                out_a[base + n_out, c] += w[c]
+                out_b[base + n_out, c] += w[c] * w[c]
+            y = luminance3(w[0], w[1], w[2])
             out_bl[base + n_out] += y * y
         out_len[j] = n_out + 1
 

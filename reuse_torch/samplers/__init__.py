@@ -14,17 +14,16 @@ a plugin file or an entry point, see :mod:`reuse_torch.registry`).
 
 from __future__ import annotations
 
+from ..color import LUMA, luminance
 from .allocation import allocate, largest_remainder, water_fill
 from .base import (
     EXTERNAL_FIELDS,
     FIELD_SHAPES,
-    LUMA,
     SAMPLERS,
     Sampler,
     SamplerChoice,
     Stage1,
     get_sampler,
-    luminance,
     pixel_moments,
     register_sampler,
     requirements,

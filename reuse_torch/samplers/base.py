@@ -27,14 +27,6 @@ from ..registry import Registry
 from ..reuse.matrices import ReuseMatrices
 from .allocation import allocate
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-def luminance(rgb: np.ndarray) -> np.ndarray:
-    """Y = 0.2126 R + 0.7152 G + 0.0722 B of [..., 3] -> [...]."""
-    return np.asarray(rgb, np.float64) @ LUMA
-
-
 # Shape of each array field: "P" per pixel, "S" per stage-1 sample, "M" per
 # cached sample; a trailing "3" is an RGB (or xyz) channel axis.
 FIELD_SHAPES: dict[str, tuple[str, ...]] = {

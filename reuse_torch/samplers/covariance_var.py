@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import LUMA, Sampler, Stage1, register_sampler
+from ..color import LUMA
+from .base import Sampler, Stage1, register_sampler
 
 
 @register_sampler

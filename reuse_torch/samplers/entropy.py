@@ -23,8 +23,9 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from ..color import LUMA
 from ..params import Parameters
-from .base import LUMA, Sampler, Stage1, register_sampler
+from .base import Sampler, Stage1, register_sampler
 
 
 def tsallis_coherence(n: np.ndarray, sum_y: np.ndarray, sum_y2: np.ndarray) -> np.ndarray:

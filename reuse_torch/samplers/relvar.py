@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from ..color import LUMA
 from ..params import Parameters
-from .base import LUMA, Sampler, Stage1, register_sampler
+from .base import Sampler, Stage1, register_sampler
 
 
 class RelVarParams(Parameters):

@@ -39,8 +39,9 @@ import torch.nn.functional as nnf
 
 from pydantic import Field, field_validator
 
+from ..color import LUMA
 from ..params import Parameters
-from .base import LUMA, Sampler, Stage1, register_sampler
+from .base import Sampler, Stage1, register_sampler
 
 
 @dataclass

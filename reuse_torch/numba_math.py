@@ -1,0 +1,52 @@
+"""Scalar maths for numba kernels: luminance, orthonormal basis, cosine-weighted direction.
+
+The numba dialect of routines that also exist for torch tensors
+(:mod:`reuse_torch.sampling`, :mod:`reuse_torch.color`), with the same
+arithmetic in the same order. Every function takes and returns plain floats
+(tuples of them), is small enough for LLVM to inline, and is meant to be called per
+ray inside a ``prange`` loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+from .color import LUMA_B, LUMA_G, LUMA_R
+
+
+@numba.njit(cache=True)
+def luminance3(r: float, g: float, b: float) -> float:
+    """Y = 0.2126 r + 0.7152 g + 0.0722 b (Rec. 709, :mod:`reuse_torch.color`)."""
+    return LUMA_R * r + LUMA_G * g + LUMA_B * b
+
+
+@numba.njit(cache=True)
+def onb(nx: float, ny: float, nz: float):
+    """Tangents (t, b), each a 3-tuple, with (t, b, n) right-handed orthonormal about the unit vector n.
+
+    Duff et al., "Building an orthonormal basis, revisited", JCGT 6(1), 2017.
+    """
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return (1.0 + sign * nx * nx * a, sign * b, -sign * nx), (b, sign + ny * ny * a, -ny)
+
+
+@numba.njit(cache=True)
+def cosine_direction(u1: float, u2: float, nx: float, ny: float, nz: float):
+    """Cosine-weighted direction about the unit normal n (Malley's method): (wx, wy, wz, cos_theta).
+
+    u1, u2 uniform in [0, 1); pdf = cos_theta / pi. A uniform point on the
+    unit disk (radius sqrt(u1), angle 2 pi u2) lifted to the hemisphere,
+    rotated into the frame of :func:`onb`.
+    """
+    rad = math.sqrt(u1)
+    phi = 2.0 * math.pi * u2
+    lx, ly, lz = rad * math.cos(phi), rad * math.sin(phi), math.sqrt(max(0.0, 1.0 - u1))
+    t, b = onb(nx, ny, nz)
+    wx = lx * t[0] + ly * b[0] + lz * nx
+    wy = lx * t[1] + ly * b[1] + lz * ny
+    wz = lx * t[2] + ly * b[2] + lz * nz
+    return wx, wy, wz, lz
