@@ -18,7 +18,10 @@ import numpy as np
 
 from reuse_torch.reuse.buffers import as_f64
 from reuse_torch.reuse.bvh import segment_directions
-from reuse_torch.reuse.disk_query import _TWO_PI, CONFLICT_EPS, HULL_SHRINK, SMALL_SURFACE_LIMIT, DiskQueryResult
+from reuse_torch.reuse.disk_query import (
+    _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS, SMALL_ACCEPTED, SMALL_SURFACE_LIMIT,
+    ZERO_WEIGHT, DiskQueryResult,
+)
 from reuse_torch.reuse.radii import ANISOTROPY, K_NEIGHBOURS
 
 
@@ -97,7 +100,7 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
     n_rays = len(o)
     ptr, idx_out, w_out = [0], [], []
     supported = np.zeros(n_rays, bool)
-    ctr = np.zeros((n_rays, 5), np.int32)
+    ctr = np.zeros((n_rays, NUM_COUNTERS), np.int32)
     with np.errstate(divide="ignore", invalid="ignore"):
         for r in range(n_rays):
             x, d = o[r], w[r]
@@ -113,7 +116,7 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
             back = num >= 0
             z = d[0] * hx + d[1] * hy + d[2] * hz
             keep = hit & ~(back & (z < rad))
-            ctr[r, 0], ctr[r, 1] = hit.sum(), (hit & ~keep).sum()
+            ctr[r, HITS], ctr[r, CULLED] = hit.sum(), (hit & ~keep).sum()
             ids = sorted(np.flatnonzero(keep).tolist(), key=lambda k: (z[k], k))
             oriented = [(-n[k] if back[k] else n[k]) for k in ids]
             # steps 3-5
@@ -130,9 +133,9 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
                 if end < len(ids) and len(group) < SMALL_SURFACE_LIMIT:
                     if _bf_covers(x, d, [h[k] for k in group], [n[k] for k in group], [rad[k] for k in group],
                                   [f[k] for k in group]):
-                        ctr[r, 3] += 1
+                        ctr[r, SMALL_ACCEPTED] += 1
                     else:
-                        ctr[r, 2] += 1
+                        ctr[r, MERGED] += 1
                         first = end
                         continue
                 total = 0.0
@@ -141,7 +144,7 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
                 if total > 0:
                     accepted = (group, total)
                     break
-                ctr[r, 4] += 1
+                ctr[r, ZERO_WEIGHT] += 1
                 merged_from = first = end
             # step 6
             if accepted is not None:
@@ -152,9 +155,8 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
                         idx_out.append(k)
                         w_out.append((1.0 - f[k]) / total)
             ptr.append(len(idx_out))
-    return DiskQueryResult(np.array(ptr, np.int64), np.array(idx_out, np.int64), np.array(w_out, np.float64),
-                           supported, ctr[:, 0].copy(), ctr[:, 1].copy(), ctr[:, 2].copy(), ctr[:, 3].copy(),
-                           ctr[:, 4].copy(), 0)
+    return DiskQueryResult.from_counters(np.array(ptr, np.int64), np.array(idx_out, np.int64),
+                                         np.array(w_out, np.float64), supported, ctr, 0)
 
 
 # ----------------------------------------------------------------------------

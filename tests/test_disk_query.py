@@ -11,14 +11,13 @@ import torch
 from scipy.spatial import Delaunay
 
 from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments
-from reuse_torch.reuse.disk_query import _F, _N, _R, HULL_SHRINK, _covers, query_disks
+from reuse_torch.reuse.disk_query import _F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, query_disks
 from reuse_torch.reuse.radii import compute_radii
 
 from .oracles import _bf_covers, query_disks_bruteforce
 from .synthetic import cornell_like_points, cornell_like_samples, cosine_directions
 
 EPS = 1e-4
-COUNTERS = ("num_hits", "num_culled", "num_merged", "num_small_accepted", "num_zero_weight")
 
 
 def unit(v):
@@ -36,7 +35,7 @@ def assert_same(fast, slow):
     np.testing.assert_array_equal(fast.ray_ptr, slow.ray_ptr)
     np.testing.assert_array_equal(fast.disk_idx, slow.disk_idx)
     np.testing.assert_allclose(fast.weight, slow.weight, rtol=0, atol=1e-12)
-    for name in COUNTERS:
+    for name in COUNTER_FIELDS:
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
 
 

@@ -64,6 +64,16 @@ class SegmentQueryResult(NamedTuple):
     dist: np.ndarray  # [nnz] float64, |q - h| in the disk's plane
 
 
+class HitBuffer(NamedTuple):
+    """One ray's traversal scratch: the node stack and room for ``len(slot)`` hits."""
+
+    stack: np.ndarray  # [STACK] int64
+    slot: np.ndarray  # [cap] int64, BVH slot of each hit
+    t: np.ndarray  # [cap] float64, distance along the ray
+    f: np.ndarray  # [cap] float64, |q - h| / R
+    dist: np.ndarray  # [cap] float64, |q - h|
+
+
 # ----------------------------------------------------------------------------
 # Construction
 # ----------------------------------------------------------------------------
@@ -162,11 +172,6 @@ def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskB
                    np.ascontiguousarray(r[order]), order.astype(np.int64))
 
 
-def bvh_args(bvh: DiskBVH):
-    return (bvh.node_lo, bvh.node_hi, bvh.left, bvh.right, bvh.start, bvh.count,
-            bvh.centres, bvh.normals, bvh.radii, bvh.disk_index)
-
-
 # ----------------------------------------------------------------------------
 # Traversal: every disk crossed at tmin < t < tmax (step 1)
 # ----------------------------------------------------------------------------
@@ -192,15 +197,23 @@ def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmax):
     return max(tn, 0.0) <= min(tf, tmax)
 
 
+@njit(cache=True)
+def hit_buffer(cap):
+    """A :class:`HitBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels)."""
+    return HitBuffer(np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap), np.empty(cap))
+
+
 @njit(cache=True, error_model="numpy")
-def collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
-                  ox, oy, oz, wx, wy, wz, tmin, tmax, stack,
-                  hit_slot, hit_t, hit_f, hit_dist, cap):
-    """Step 1 for one ray or segment: store up to ``cap`` hits, return the true number.
+def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
+    """Step 1 for one ray or segment x + t w: store up to ``len(hits.slot)`` hits, return the true number.
 
     A hit is a disk slot with tmin < t < tmax and f = |q - h| / R < 1, where
-    t = ((h - x).n) / (w.n) and q = x + t w.
+    t = ((h - x).n) / (w.n) and q = x + t w; ``bvh`` is a :class:`DiskBVH`,
+    ``hits`` a :class:`HitBuffer`.
     """
+    node_lo, node_hi, left, right, start, count = bvh.node_lo, bvh.node_hi, bvh.left, bvh.right, bvh.start, bvh.count
+    dc, dn, dr = bvh.centres, bvh.normals, bvh.radii
+    stack, cap = hits.stack, hits.slot.shape[0]
     if node_lo.shape[0] == 0:
         return 0
     ix, iy, iz = _safe_inv(wx), _safe_inv(wy), _safe_inv(wz)
@@ -235,10 +248,10 @@ def collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
             f = dist / dr[slot]
             if f < 1.0:
                 if n_hits < cap:
-                    hit_slot[n_hits] = slot
-                    hit_t[n_hits] = t
-                    hit_f[n_hits] = f
-                    hit_dist[n_hits] = dist
+                    hits.slot[n_hits] = slot
+                    hits.t[n_hits] = t
+                    hits.f[n_hits] = f
+                    hits.dist[n_hits] = dist
                 n_hits += 1
     return n_hits
 
@@ -249,26 +262,20 @@ def collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _segment_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
-                    orig, dirs, tmin, tmax, cap, out_idx, out_t, out_dist, out_cnt):
-    """Step-1 hits with tmin < t < tmax[i] for segments [S]; out_cnt[i] is the true count."""
-    n_seg = orig.shape[0]
+def _segment_kernel(bvh, orig, dirs, tmin, tmax, out_idx, out_t, out_dist, out_cnt):
+    """Step-1 hits with tmin < t < tmax[i] for segments [S], up to out_idx.shape[1] each; out_cnt[i] is the true count."""
+    n_seg, cap = orig.shape[0], out_idx.shape[1]
     n_chunks = (n_seg + CHUNK - 1) // CHUNK
     for c in prange(n_chunks):
-        stack = np.empty(STACK, np.int64)
-        hit_slot = np.empty(cap, np.int64)
-        hit_t = np.empty(cap)
-        hit_f = np.empty(cap)
-        hit_dist = np.empty(cap)
+        hits = hit_buffer(cap)
         for s in range(c * CHUNK, min(n_seg, (c + 1) * CHUNK)):
-            n_hits = collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
-                                   orig[s, 0], orig[s, 1], orig[s, 2], dirs[s, 0], dirs[s, 1], dirs[s, 2],
-                                   tmin, tmax[s], stack, hit_slot, hit_t, hit_f, hit_dist, cap)
+            n_hits = collect_hits(bvh, orig[s, 0], orig[s, 1], orig[s, 2], dirs[s, 0], dirs[s, 1], dirs[s, 2],
+                                  tmin, tmax[s], hits)
             out_cnt[s] = n_hits
             for i in range(min(n_hits, cap)):
-                out_idx[s, i] = didx[hit_slot[i]]
-                out_t[s, i] = hit_t[i]
-                out_dist[s, i] = hit_dist[i]
+                out_idx[s, i] = bvh.disk_index[hits.slot[i]]
+                out_t[s, i] = hits.t[i]
+                out_dist[s, i] = hits.dist[i]
 
 
 def segment_directions(origins: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -299,13 +306,12 @@ def query_disks_segments(bvh: DiskBVH, origins, ends, eps: float, *, cap: int = 
     n = o.shape[0]
     counts = np.zeros(n, np.int64)
     pieces = ([], [], [])
-    args = bvh_args(bvh)
 
     def run(oo, ww, tt, c):
         k = oo.shape[0]
         out_idx, out_t, out_d = np.empty((k, c), np.int64), np.empty((k, c)), np.empty((k, c))
         out_cnt = np.empty(k, np.int64)
-        _segment_kernel(*args, oo, ww, float(eps), tt, int(c), out_idx, out_t, out_d, out_cnt)
+        _segment_kernel(bvh, oo, ww, float(eps), tt, out_idx, out_t, out_d, out_cnt)
         return out_idx, out_t, out_d, out_cnt
 
     for b0 in range(0, n, batch):

@@ -66,7 +66,7 @@ from numba import njit, prange
 
 from ..numba_math import onb
 from .buffers import as_f64, assemble_rows, next_pow2
-from .bvh import BATCH_RAYS, CHUNK, STACK, DiskBVH, bvh_args, collect_hits
+from .bvh import BATCH_RAYS, CHUNK, DiskBVH, collect_hits, hit_buffer
 
 #: conflict test tolerance, sin(2 deg) (step 3)
 CONFLICT_EPS = math.sin(math.radians(2.0))
@@ -77,6 +77,15 @@ HULL_SHRINK = (0.5, 0.6, 0.7)
 HIT_CAP = 256
 OUT_CAP = 32
 _TWO_PI = 2.0 * math.pi
+
+#: the per-ray counters, columns of the kernel's ``counters`` [R, NUM_COUNTERS]:
+#: disks hit (step 1), near back faces dropped (step 2), small surfaces merged into
+#: the next and small surfaces that covered the ray (step 4), surfaces skipped for
+#: zero weight (step 5)
+HITS, CULLED, MERGED, SMALL_ACCEPTED, ZERO_WEIGHT = range(5)
+NUM_COUNTERS = 5
+#: the DiskQueryResult field of each counter column
+COUNTER_FIELDS = ("num_hits", "num_culled", "num_merged", "num_small_accepted", "num_zero_weight")
 
 
 class DiskQueryResult(NamedTuple):
@@ -98,6 +107,12 @@ class DiskQueryResult(NamedTuple):
     num_small_accepted: np.ndarray  # [R] int32, small surfaces that covered the ray (step 4)
     num_zero_weight: np.ndarray  # [R] int32, surfaces skipped for zero weight (step 5)
     num_retried: int  # rays re-run with larger buffers
+
+    @staticmethod
+    def from_counters(ray_ptr, disk_idx, weight, supported, counters: np.ndarray, num_retried: int) -> "DiskQueryResult":
+        """The result with counters [R, NUM_COUNTERS] split into their named fields."""
+        named = {name: counters[:, col].copy() for col, name in enumerate(COUNTER_FIELDS)}
+        return DiskQueryResult(ray_ptr, disk_idx, weight, supported, num_retried=num_retried, **named)
 
     @property
     def total_hits(self) -> int:
@@ -224,13 +239,15 @@ def _covers(lo, hi, sd, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
 
 
 @njit(cache=True)
-def _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
-                 k_z, k_pos, sd, sback, sid):
+def _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid):
     """Step 2: drop near back faces, sort by (z, disk index), gather into sd/sback/sid. Returns n kept.
 
-    k_z, k_pos: [cap] scratch. Insertion sort on the keys themselves:
-    a ray has a few dozen hits, and this is the fastest sort at that size.
+    ``hits``: the ray's :class:`~reuse_torch.reuse.bvh.HitBuffer` (n_hits of
+    them) in ``bvh``'s slots. k_z, k_pos: [cap] scratch. Insertion sort on the
+    keys themselves: a ray has a few dozen hits, and this is the fastest sort at that size.
     """
+    hit_slot, hit_f = hits.slot, hits.f
+    dc, dn, dr, didx = bvh.centres, bvh.normals, bvh.radii, bvh.disk_index
     nk = 0
     for i in range(n_hits):
         slot = hit_slot[i]
@@ -263,8 +280,8 @@ def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
 
     Returns (lo, hi, total): the accepted surface is sorted positions lo..hi
     with weight normaliser ``total``; lo = hi = -1 if unsupported (step 6).
-    ``arcs`` [2, 3] is scratch for `_covers`; ``counters`` [5] gets merged
-    (2), small accepted (3) and zero-weight (4) surfaces added.
+    ``arcs`` [2, 3] is scratch for `_covers`; ``counters`` [NUM_COUNTERS] gets
+    the MERGED, SMALL_ACCEPTED and ZERO_WEIGHT surfaces added.
     """
     first = 0
     merged_from = 0  # start of the small surfaces merged into the current one
@@ -272,9 +289,9 @@ def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
         end = _surface_end(first, nk, sd, sback)
         if end < nk and end - merged_from < SMALL_SURFACE_LIMIT:
             if _covers(merged_from, end, sd, ox, oy, oz, wx, wy, wz, arcs[0], arcs[1]):
-                counters[3] += 1
+                counters[SMALL_ACCEPTED] += 1
             else:
-                counters[2] += 1
+                counters[MERGED] += 1
                 first = end
                 continue
         total = 0.0
@@ -282,7 +299,7 @@ def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
             total += 1.0 - sd[i, _F]
         if total > 0.0:
             return merged_from, end, total
-        counters[4] += 1
+        counters[ZERO_WEIGHT] += 1
         merged_from = end
         first = end
     return -1, -1, 0.0
@@ -294,17 +311,13 @@ def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
-                  orig, dirs, eps, hit_cap, out_cap, out_idx, out_w, out_cnt, supported, counters):
-    """Steps 1-6 for rays [R]: out_cnt[i] = number of entries, or -1 if a buffer overflowed."""
-    n_rays = orig.shape[0]
+def _query_kernel(bvh, orig, dirs, eps, hit_cap, out_idx, out_w, out_cnt, supported, counters):
+    """Steps 1-6 for rays [R] against the :class:`DiskBVH` ``bvh``, up to ``hit_cap`` hits and
+    out_idx.shape[1] entries per ray: out_cnt[i] = number of entries, or -1 if a buffer overflowed."""
+    n_rays, out_cap = orig.shape[0], out_idx.shape[1]
     n_chunks = (n_rays + CHUNK - 1) // CHUNK
     for c in prange(n_chunks):
-        stack = np.empty(STACK, np.int64)
-        hit_slot = np.empty(hit_cap, np.int64)
-        hit_t = np.empty(hit_cap)
-        hit_f = np.empty(hit_cap)
-        hit_dist = np.empty(hit_cap)
+        hits = hit_buffer(hit_cap)
         k_z = np.empty(hit_cap)
         k_pos = np.empty(hit_cap, np.int64)
         sd = np.empty((hit_cap, 8))
@@ -314,19 +327,16 @@ def _query_kernel(node_lo, node_hi, left, right, start, count, dc, dn, dr, didx,
         for r in range(c * CHUNK, min(n_rays, (c + 1) * CHUNK)):
             ox, oy, oz = orig[r, 0], orig[r, 1], orig[r, 2]
             wx, wy, wz = dirs[r, 0], dirs[r, 1], dirs[r, 2]
-            n_hits = collect_hits(node_lo, node_hi, left, right, start, count, dc, dn, dr,
-                                   ox, oy, oz, wx, wy, wz, eps, np.inf, stack,
-                                   hit_slot, hit_t, hit_f, hit_dist, hit_cap)
-            for q in range(5):
+            n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, eps, np.inf, hits)
+            for q in range(NUM_COUNTERS):
                 counters[r, q] = 0
-            counters[r, 0] = n_hits  # on overflow, the retry sizes its buffers from this
+            counters[r, HITS] = n_hits  # on overflow, the retry sizes its buffers from this
             supported[r] = False
             if n_hits > hit_cap:
                 out_cnt[r] = -1
                 continue
-            nk = _sorted_hits(n_hits, hit_slot, hit_f, dc, dn, dr, didx, ox, oy, oz, wx, wy, wz,
-                              k_z, k_pos, sd, sback, sid)
-            counters[r, 1] = n_hits - nk
+            nk = _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid)
+            counters[r, CULLED] = n_hits - nk
             lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters[r])
             if lo < 0:
                 out_cnt[r] = 0
@@ -349,9 +359,8 @@ def _run_rays(bvh, o, w, eps, hit_cap, out_cap):
     out_w = np.empty((n, out_cap))
     out_cnt = np.empty(n, np.int64)
     supported = np.empty(n, np.bool_)
-    counters = np.empty((n, 5), np.int64)
-    _query_kernel(*bvh_args(bvh), o, w, float(eps), int(hit_cap), int(out_cap),
-                  out_idx, out_w, out_cnt, supported, counters)
+    counters = np.empty((n, NUM_COUNTERS), np.int64)
+    _query_kernel(bvh, o, w, float(eps), int(hit_cap), out_idx, out_w, out_cnt, supported, counters)
     return out_idx, out_w, out_cnt, supported, counters
 
 
@@ -372,7 +381,7 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
         raise ValueError("directions must be unit vectors (t and the depth z are distances)")
     n = o.shape[0]
     supported = np.zeros(n, bool)
-    counters = np.zeros((n, 5), np.int32)
+    counters = np.zeros((n, NUM_COUNTERS), np.int32)
     counts = np.zeros(n, np.int64)
     pieces_idx, pieces_w = [], []
     n_retried = 0
@@ -383,7 +392,7 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
         retry = (np.empty((0, 1), np.int64), np.empty((0, 1)))
         if len(retry_rows):
             # every hit fits now, and the output is never longer than the hits
-            cap = next_pow2(max(int(ctr[retry_rows, 0].max()), hit_cap))
+            cap = next_pow2(max(int(ctr[retry_rows, HITS].max()), hit_cap))
             r_idx, r_w, r_cnt, r_sup, r_ctr = _run_rays(bvh, o[b0:b1][retry_rows], w[b0:b1][retry_rows],
                                                          eps, cap, cap)
             if (r_cnt < 0).any():
@@ -399,5 +408,4 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
     np.cumsum(counts, out=ray_ptr[1:])
     disk_idx = np.concatenate(pieces_idx) if pieces_idx else np.zeros(0, np.int64)
     weight = np.concatenate(pieces_w) if pieces_w else np.zeros(0)
-    return DiskQueryResult(ray_ptr, disk_idx, weight, supported, counters[:, 0].copy(), counters[:, 1].copy(),
-                           counters[:, 2].copy(), counters[:, 3].copy(), counters[:, 4].copy(), n_retried)
+    return DiskQueryResult.from_counters(ray_ptr, disk_idx, weight, supported, counters, n_retried)
