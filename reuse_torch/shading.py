@@ -21,8 +21,10 @@ the textbook formulas:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
+import numpy as np
 
 from .numba_math import cosine_direction
 
@@ -34,6 +36,27 @@ INV_PI = 1.0 / math.pi
 # estimator codes
 MIS, LIGHT_ONLY, BSDF_ONLY = 0, 1, 2
 CAMERA_RAY = -1.0  # pdf_prev of a camera ray: its emission is always counted, unweighted
+
+
+class VertexShading(NamedTuple):
+    """The outputs of :func:`shade_vertices` for L vertices, in its argument order (``*shaded`` passes them)."""
+
+    emitted: np.ndarray  # [L, 3] beta Le w_bsdf: emission at the vertex, MIS-weighted
+    nee_origin: np.ndarray  # [L, 3] shadow ray origin
+    nee_dir: np.ndarray  # [L, 3] shadow ray unit direction
+    nee_tmax: np.ndarray  # [L] shadow ray length, > 0 where a shadow ray is needed
+    nee_value: np.ndarray  # [L, 3] beta f Le cos_x / p_w w_light, if the shadow ray is unoccluded
+    next_origin: np.ndarray  # [L, 3] continuation ray origin
+    next_dir: np.ndarray  # [L, 3] continuation ray unit direction
+    next_beta: np.ndarray  # [L, 3] continuation throughput
+    next_pdf: np.ndarray  # [L] solid-angle pdf of the continuation direction
+    alive: np.ndarray  # [L] bool: the path goes on
+
+    @staticmethod
+    def empty(num_vertices: int) -> "VertexShading":
+        L = num_vertices
+        v3 = lambda: np.empty((L, 3))  # noqa: E731
+        return VertexShading(v3(), v3(), v3(), np.empty(L), v3(), v3(), v3(), v3(), np.empty(L), np.empty(L, bool))
 
 
 @numba.njit(cache=True, inline="always")
@@ -98,7 +121,8 @@ def shade_vertices(
     Outputs: emit_out [L, 3] = beta Le w_bsdf at this vertex; a shadow ray
     (nee_o, nee_d, nee_tmax > 0 when it is needed) carrying nee_val [L, 3] =
     beta f Le cos_x / p_w w_light if unoccluded; the continuation ray next_o,
-    next_d with throughput next_beta, its pdf next_pdf, and alive [L] bool.
+    next_d with throughput next_beta, its pdf next_pdf, and alive [L] bool
+    (:class:`VertexShading` holds them).
     """
     for r in numba.prange(pos.shape[0]):
         f = prim[r]

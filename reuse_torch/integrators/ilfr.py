@@ -40,7 +40,7 @@ from ..reuse.samples import SAMPLE_FIELDS, IndirectSamples
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
-from ..film import Render, image_layers, sum_samples, zero_nonfinite
+from ..film import Render, image_layers, pixel_chunks, sum_samples, zero_nonfinite
 from ..params import Count, NonNegative, Parameters
 from ..progress import NO_PROGRESS, Progress, as_progress
 from .base import Method, register_method
@@ -211,34 +211,86 @@ class _FallbackRows:
 
 @dataclass
 class SceneDiskQuery:
-    """Disk-query weights of R rays in CSR form, with rays that leave the scene resolved first."""
+    """Disk-query weights u_{i,k} of R rays in CSR form (row i: ``disk_idx``, ``weight``
+    [ray_ptr[i]:ray_ptr[i+1]]), rays that leave the scene resolved first."""
 
     ray_ptr: np.ndarray  # [R + 1]
     disk_idx: np.ndarray  # [nnz]
     weight: np.ndarray  # [nnz]
-    supported: np.ndarray  # [R] bool
+    supported: np.ndarray  # [R] bool: counts in N_s
     disk_hits: int
 
 
-def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float) -> SceneDiskQuery:
-    """The disk query (README, Method M6, steps 1-6) of rays o, d [R, 3] that stay in the scene.
+def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float,
+                   rows: np.ndarray | None = None, num_rays: int | None = None) -> SceneDiskQuery:
+    """The disk query (README, Method M6, steps 1-6) of rays o, d [K, 3] that stay in the scene.
 
-    A ray that leaves the scene (one Embree query tells) sees the black sky:
-    it is supported with L~ = 0 and needs no disk query. Pass 1 makes no
-    disks for escaped rays, so without this test open scenes come out too bright.
+    The result has one row per ray of a batch of ``num_rays``: ray j is row
+    ``rows[j]`` (increasing; default: ray j is row j of K). A row no ray
+    stands for is supported with L~ = 0 (pass 2: a camera ray that sees no
+    surface, or a black one). A ray that leaves the scene (one Embree query
+    tells) sees the black sky: it is supported with L~ = 0 and needs no disk
+    query. Pass 1 makes no disks for escaped rays, so without this test open
+    scenes come out too bright.
     """
-    R = len(o)
-    inside = tracer.intersect(o, d).mask.numpy()
-    supported, counts = ~inside, np.zeros(R, np.int64)
+    K = len(o)
+    rows = np.arange(K) if rows is None else np.asarray(rows, np.int64)
+    R = K if num_rays is None else int(num_rays)
+    supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
     disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
-    rows = np.flatnonzero(inside)
-    if len(rows) and disks.samples.num_samples > 0:
-        q = query_disks(disks.bvh, o.numpy()[rows], d.numpy()[rows], eps)
-        counts[rows], supported[rows] = np.diff(q.ray_ptr), q.supported
-        disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
+    if K:
+        inside = tracer.intersect(o, d).mask.numpy()
+        cast = np.flatnonzero(inside)
+        supported[rows[cast]] = False  # until the disks support them
+        if len(cast) and disks.samples.num_samples > 0:
+            q = query_disks(disks.bvh, o.numpy()[cast], d.numpy()[cast], eps)
+            counts[rows[cast]], supported[rows[cast]] = np.diff(q.ray_ptr), q.supported
+            disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
     ray_ptr = np.zeros(R + 1, np.int64)
     np.cumsum(counts, out=ray_ptr[1:])
     return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
+
+
+# Pass 2 draws dimensions 0-1 (pixel jitter), 2-7 (NEE at the primary hit x)
+# and 8-9 (the reconstruction direction) of each ray's stream, counter
+# pixel * N + i for ray i of the pixel.
+
+
+def camera_rays(scene: Scene, pixels: torch.Tensor, n: int, key: int):
+    """``n`` jittered camera rays for each of ``pixels`` [B]: (sample index [B n], origins, directions [B n, 3])."""
+    pix = pixels.repeat_interleave(n)
+    sid = pix * n + torch.arange(n).repeat(len(pixels))
+    o, d = scene.camera.generate_rays(pix, rng.uniform(key, sid, 0, 2))
+    return sid, o, d
+
+
+def direct_light(scene: Scene, tracer: Tracer, o: torch.Tensor, d: torch.Tensor, key: int, sid: torch.Tensor,
+                 prim: Hits) -> tuple[torch.Tensor, int]:
+    """Light [R, 3] that camera rays o, d [R, 3] receive from the emitters directly or scattered once
+    at their primary hits ``prim``: emission seen at x plus NEE at x. NaN/Inf samples are zeroed;
+    returns (light, how many were)."""
+    L = path_radiance(scene, tracer, o, d, key, sid, dim0=2, max_depth=2, estimator="light", first_hits=prim)
+    light = L.emitted + L.direct
+    ok, bad = zero_nonfinite(light)
+    return torch.where(ok[:, None], light, 0.0), bad
+
+
+def reconstruction_weights(scene: Scene, tracer: Tracer, disks: Disks, d_cam: torch.Tensor, key: int,
+                           sid: torch.Tensor, prim: Hits) -> tuple[SceneDiskQuery, np.ndarray]:
+    """The weights u_{i,k} of one cosine-weighted ray from each primary hit x, and c_i = rho(x).
+
+    Returns the disk query of the R rays as CSR rows over all R camera rays
+    (:func:`query_in_scene`; a camera ray that sees no surface, or a black
+    one, is supported with an empty row) and rho [R, 3] (0 for those rays),
+    ready for :func:`~reuse_torch.reuse.matrices.aggregate_pixels`.
+    """
+    x, nx, rho = _surface_frame(scene, prim, d_cam)
+    valid = prim.mask & (rho.amax(1) > 0)
+    rho = torch.where(valid[:, None], rho, 0.0).numpy()
+    rows = torch.nonzero(valid).flatten()
+    d = cosine_hemisphere(rng.uniform(key, sid[rows], 8, 2), nx[rows])
+    o = tracer.offset_origin(x[rows], nx[rows])
+    return query_in_scene(tracer, disks, o, d, scene.epsilon, rows.numpy(), len(sid)), rho
 
 
 def reconstruct(
@@ -256,72 +308,46 @@ def reconstruct(
 ) -> Reconstruction:
     """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (README, Method M6, pass 2).
 
-    Direct light at the primary hit x by NEE (and emission seen at x); one
-    cosine-weighted ray from x against the disks (:func:`query_in_scene`). A
-    camera ray that sees no surface (or a black one) is supported with
-    value 0, as is a reconstruction ray that leaves the scene. A ray the disks do not support is left out of N_s; a pixel with
-    no supported ray falls back to its own pass-1 estimate.
+    Per block of pixels: N jittered camera rays per pixel (:func:`camera_rays`);
+    the direct light at their primary hits x (:func:`direct_light`); one
+    cosine-weighted ray from each x against the disks
+    (:func:`reconstruction_weights`); the rays' weights folded into the
+    block's matrices A, B (:func:`~reuse_torch.reuse.matrices.aggregate_pixels`)
+    and reduced at once to the per-pixel terms for ``psi`` (default: the
+    samples' own) and, given ``psi_var`` (s_k^2), V_p and C_p.
 
-    Each chunk's matrices are reduced at once to the per-pixel terms for
-    ``psi`` (default: the samples' own) and, given ``psi_var`` (s_k^2), to
-    V_p and C_p; the matrices themselves are kept only with
-    ``keep_matrices``, since at N = 512 they hold ~10^3 entries per pixel.
+    A camera ray that sees no surface (or a black one) is supported with
+    value 0, as is a reconstruction ray that leaves the scene. A ray the
+    disks do not support is left out of N_s; a pixel with no supported ray
+    falls back to its own pass-1 estimate. The matrices themselves are kept
+    only with ``keep_matrices``, since at N = 512 they hold ~10^3 entries per pixel.
     """
     t0 = time.perf_counter()
     psi = disks.samples.psi if psi is None else psi
-    cam = scene.camera
-    P = cam.num_pixels
+    P, M = scene.camera.num_pixels, disks.samples.num_samples
     key = rng.stream_key(seed, tag)
-    eps = scene.epsilon
-    direct = np.zeros((P, 3))
-    parts: list[ReuseMatrices] = []
+    direct, n_support, fallback = np.zeros((P, 3)), np.zeros(P), np.zeros(P, bool)
     terms = PixelTerms.empty(P, psi_var is not None)
-    n_support = np.zeros(P)
-    fallback = np.zeros(P, bool)
+    parts: list[ReuseMatrices] = []
     unsupported = hits_total = nonfinite = 0
-    step = max(1, rays_per_chunk // n)
-    chunks = range(0, P, step)
-    M = disks.samples.num_samples
     fallback_rows = _FallbackRows(disks.samples)
-    for p0 in chunks:
-        pixels = np.arange(p0, min(P, p0 + step))
-        pix = torch.from_numpy(pixels).repeat_interleave(n)
-        sid = pix * n + torch.arange(n).repeat(len(pixels))
-        o_cam, d_cam = cam.generate_rays(pix, rng.uniform(key, sid, 0, 2))
+    for pixels in pixel_chunks(P, n, rays_per_chunk):
+        sid, o_cam, d_cam = camera_rays(scene, pixels, n, key)
         prim = tracer.intersect(o_cam, d_cam)
-        L = path_radiance(scene, tracer, o_cam, d_cam, key, sid, dim0=2, max_depth=2, estimator="light", first_hits=prim)
-        dl = L.emitted + L.direct
-        ok, bad = zero_nonfinite(dl)
+        light, bad = direct_light(scene, tracer, o_cam, d_cam, key, sid, prim)
+        q, rho = reconstruction_weights(scene, tracer, disks, d_cam, key, sid, prim)
+        p0, p1 = int(pixels[0]), int(pixels[-1]) + 1
+        mats = aggregate_pixels(q.ray_ptr, q.disk_idx, q.weight, rho, q.supported, n, M, fallback_rows.rows(p0, p1))
+        direct[p0:p1] = sum_samples(light.reshape(p1 - p0, n, 3)).numpy() / n
+        terms.assign(slice(p0, p1), mats.pixel_terms(psi, psi_var))
+        n_support[p0:p1] = mats.n_support
+        fallback[p0:p1] = ~q.supported.reshape(p1 - p0, n).any(1)
+        unsupported += int((~q.supported).sum())
+        hits_total += q.disk_hits
         nonfinite += bad
-        direct[pixels] = sum_samples(torch.where(ok[:, None], dl, 0.0).reshape(len(pixels), n, 3)).numpy() / n
-        x, nx, rho = _surface_frame(scene, prim, d_cam)
-        valid = prim.mask & (rho.amax(1) > 0)
-        rho = torch.where(valid[:, None], rho, 0.0).numpy()
-        R = len(sid)
-        counts = np.zeros(R, np.int64)
-        supported = ~valid.numpy()  # no surface: indirect is 0, and it counts
-        idx_v = torch.nonzero(valid).flatten()
-        disk_idx, weight = np.zeros(0, np.int64), np.zeros(0)
-        if len(idx_v):
-            d = cosine_hemisphere(rng.uniform(key, sid[idx_v], 8, 2), nx[idx_v])
-            q = query_in_scene(tracer, disks, tracer.offset_origin(x[idx_v], nx[idx_v]), d, eps)
-            rows = idx_v.numpy()
-            counts[rows], supported[rows] = np.diff(q.ray_ptr), q.supported
-            disk_idx, weight = q.disk_idx, q.weight
-            hits_total += q.disk_hits
-        unsupported += int((~supported).sum())
-        fallback[pixels] = ~supported.reshape(len(pixels), n).any(1)
-        ray_ptr = np.zeros(R + 1, np.int64)
-        np.cumsum(counts, out=ray_ptr[1:])
-        mats = aggregate_pixels(ray_ptr, disk_idx, weight, rho, supported, n, M, fallback_rows.rows(p0, p0 + len(pixels)))
-        t = mats.pixel_terms(psi, psi_var)
-        for name in ("indirect", "heuristic", "V", "C"):
-            if len(getattr(t, name)):
-                getattr(terms, name)[pixels] = getattr(t, name)
-        n_support[pixels] = mats.n_support
         if keep_matrices:
             parts.append(mats)
-        progress.update(R)
+        progress.update(len(sid))
     mats = ReuseMatrices.concat(parts, M) if keep_matrices else None
     return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
                           time.perf_counter() - t0, fallback, nonfinite)

@@ -99,25 +99,24 @@ def path_radiance(
         do_more = depth + 2 <= segments
         # light-only: the next vertex adds only NEE, which needs one more segment
         do_extend = do_more if code != shading.LIGHT_ONLY else depth + 3 <= segments
-        o3 = [np.empty((L, 3)) for _ in range(7)]  # emit, nee_o, nee_d, nee_val, next_o, next_d, next_beta
-        nee_tmax, next_pdf, alive = np.empty(L), np.empty(L), np.empty(L, bool)
+        v = shading.VertexShading.empty(L)
         shading.shade_vertices(
             pos, face_n, d, prim, t, pdf_prev, beta, u, *tables, tracer.scale, code,
-            do_more and code != shading.BSDF_ONLY, do_extend, depth + 1 >= rr_depth,
-            o3[0], o3[1], o3[2], nee_tmax, o3[3], o3[4], o3[5], o3[6], next_pdf, alive,
+            do_more and code != shading.BSDF_ONLY, do_extend, depth + 1 >= rr_depth, *v,
         )
         # vertex 0's emission is seen directly; vertex k >= 1's closes a path scattered k times
-        out[min(depth, 2)][live] += o3[0]
-        shadow = np.flatnonzero(nee_tmax > 0)
+        out[min(depth, 2)][live] += v.emitted
+        shadow = np.flatnonzero(v.nee_tmax > 0)
         if len(shadow):
-            blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in (o3[1], o3[2], nee_tmax))).numpy()
+            ray = (v.nee_origin, v.nee_dir, v.nee_tmax)
+            blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in ray)).numpy()
             vis = shadow[~blocked]
-            out[1 if depth == 0 else 2][live[vis]] += o3[3][vis]
-        keep = np.flatnonzero(alive)
-        nxt = tracer.intersect(torch.from_numpy(o3[4][keep]), torch.from_numpy(o3[5][keep]))
+            out[1 if depth == 0 else 2][live[vis]] += v.nee_value[vis]
+        keep = np.flatnonzero(v.alive)
+        nxt = tracer.intersect(torch.from_numpy(v.next_origin[keep]), torch.from_numpy(v.next_dir[keep]))
         m = nxt.mask.numpy()
         keep = keep[m]
-        live, d, beta, pdf_prev = live[keep], o3[5][keep], o3[6][keep], next_pdf[keep]
+        live, d, beta, pdf_prev = live[keep], v.next_dir[keep], v.next_beta[keep], v.next_pdf[keep]
         pos, face_n, prim, t = (getattr(nxt, f).numpy()[m] for f in ("position", "normal", "prim", "t"))
     return PathRadiance(*(torch.from_numpy(a) for a in out))
 

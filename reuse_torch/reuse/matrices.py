@@ -126,6 +126,12 @@ class PixelTerms:
         k = P if with_variance else 0
         return PixelTerms(np.zeros((P, 3)), np.zeros(P), np.zeros((k, 3)), np.zeros((k, 3)))
 
+    def assign(self, pixels, block: "PixelTerms") -> None:
+        """Write the terms of a block of pixels (an index or slice into P) into these."""
+        for name in ("indirect", "heuristic", "V", "C"):
+            if len(getattr(block, name)):
+                getattr(self, name)[pixels] = getattr(block, name)
+
     def predicted_variance(self, n_support: np.ndarray) -> np.ndarray:
         """(V + C) / N_s^2 [P, 3] (eq. 3)."""
         ns2 = (n_support**2)[:, None]
