@@ -5,9 +5,13 @@ On the built-in Cornell box at 256x256: full renders at M_p = 1 and 8 with
 N = 512, reporting reconstruction rays per second (pass 2), the ratio to raw
 Embree closest-hit throughput measured in the same run on the same machine
 state, peak resident memory, and the time of a heuristic pass (M_1 = 1,
-N_1 = 16) as a fraction of the final render.
+N_1 = 16) as a fraction of the final render. Then the product
+I_indirect = A psi / N_s on the reuse matrices of one reconstruction
+(M_p = the first --mp, N = --product-n), timed both ways side by side: the
+fused numba kernel (ReuseMatrices.apply, which also forms H_p in the same
+pass) and torch sparse CSR (ReuseMatrices.apply_torch, one torch.mv per channel).
 
-    python scripts/bench_ilfr.py [--res 256] [--n 512] [--mp 1 8]
+    python scripts/bench_ilfr.py [--res 256] [--n 512] [--mp 1 8] [--product-n 64]
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import time
 import numpy as np
 import torch
 
-from reuse_torch.integrators.ilfr import render_ilfr
+from reuse_torch.integrators.ilfr import reconstruct, render_ilfr, sample_indirect
+from reuse_torch.reuse.disks import Disks
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
@@ -38,6 +43,33 @@ def embree_rays_per_s(tracer: Tracer, scene, rays: int = 2_000_000) -> float:
     return rays / (time.perf_counter() - t0)
 
 
+def product_timings(scene, tracer: Tracer, mp: int, n: int, repeats: int = 5) -> dict:
+    """Median seconds of I = A psi / N_s on one reconstruction's matrices: fused numba kernel vs torch sparse CSR."""
+    samples = sample_indirect(scene, tracer, np.full(scene.camera.num_pixels, mp), seed=3)
+    mats = reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), n, 3, keep_matrices=True).matrices
+    psi = samples.psi
+
+    def median_s(f) -> float:
+        f()  # warm (numba compile, torch kernels)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    t0 = time.perf_counter()
+    A = mats.channel_csr()
+    build_s = time.perf_counter() - t0
+    fused, sparse = mats.apply(psi), mats.apply_torch(psi, A).numpy()
+    return {
+        "product_mp": mp, "product_n": n, "nnz": mats.nnz, "nnz_per_pixel": mats.nnz / mats.num_pixels,
+        "fused_s": median_s(lambda: mats.apply(psi)), "torch_sparse_s": median_s(lambda: mats.apply_torch(psi, A)),
+        "torch_csr_build_s": build_s,
+        "max_rel_diff": float(np.max(np.abs(sparse - fused) / np.maximum(np.abs(fused), 1e-300))),
+    }
+
+
 def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
@@ -48,6 +80,7 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--mp", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--product-n", type=int, default=64, help="N of the reconstruction whose matrices are multiplied")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     scene = get_scene(args.scene, args.res, args.res)
@@ -72,9 +105,15 @@ def main() -> None:
               f"pass 1 {row['pass1_s']:.1f} s, radii {row['radii_s']:.1f} s, total {row['total_s']:.1f} s; "
               f"{row['disk_hits_per_ray']:.1f} disk hits/ray; peak RSS {row['peak_rss_GB']:.2f} GB; "
               f"heuristic pass (M1=1, N1=16) {row['heuristic_pass_s']:.2f} s = {row['heuristic_fraction']:.1%} of the render")
+    prod = product_timings(scene, tracer, args.mp[0], args.product_n)
+    print(f"I = A psi / N_s (M_p={prod['product_mp']}, N={prod['product_n']}, {prod['nnz']} entries, "
+          f"{prod['nnz_per_pixel']:.0f} per pixel): fused numba kernel {prod['fused_s'] * 1e3:.1f} ms | "
+          f"torch sparse CSR {prod['torch_sparse_s'] * 1e3:.1f} ms "
+          f"(+ {prod['torch_csr_build_s'] * 1e3:.1f} ms to build A_c once); max relative difference "
+          f"{prod['max_rel_diff']:.1e}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+            json.dump({"renders": rows, "product": prod}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+import reuse_torch.integrators.ilfr as ilfr
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path
 from reuse_torch.reuse.disks import Disks
@@ -95,6 +96,23 @@ def test_fallback_row_and_torch_csr():
     assert np.allclose(dense @ psi[:, 0] / np.maximum(mats.n_support, 1), out[:, 0])
 
 
+def test_torch_sparse_product_equals_the_fused_kernel(cornell_small):
+    """I_indirect = A psi / N_s by torch.mv on the per-channel CSR matrices A_c, against the
+    fused numba kernel's image of a real reconstruction (fallback rows included)."""
+    scene, tracer = cornell_small
+    samples = ilfr.sample_indirect(scene, tracer, np.full(scene.camera.num_pixels, 2), seed=4)
+    rec = ilfr.reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), 16, 4, keep_matrices=True)
+    mats, fused = rec.matrices, rec.terms.indirect
+    A = mats.channel_csr()
+    assert all(a.layout == torch.sparse_csr and a.dtype == torch.float64 for a in A)
+    assert A[0].shape == (scene.camera.num_pixels, samples.num_samples) and A[0].values().numel() == mats.nnz
+    product = mats.apply_torch(samples.psi, A)
+    assert isinstance(product, torch.Tensor) and product.shape == fused.shape
+    assert (fused > 0).mean() > 0.9
+    np.testing.assert_allclose(product.numpy(), fused, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(mats.apply(samples.psi), fused)
+
+
 # ----------------------------------------------------------------------------- the method
 @pytest.fixture(scope="module")
 def cornell16():
@@ -173,8 +191,6 @@ def test_white_furnace(passes):
 
 
 def test_deterministic_by_seed_however_chunked(cornell16):
-    import reuse_torch.integrators.ilfr as ilfr
-
     scene, tracer = cornell16
     a = render_ilfr(scene, mp=2, n=16, seed=9, tracer=tracer)
     b = render_ilfr(scene, mp=2, n=16, seed=9, tracer=Tracer(scene, threads=1))
@@ -193,8 +209,6 @@ def test_deterministic_by_seed_however_chunked(cornell16):
 
 
 def test_nonfinite_indirect_samples_are_zeroed_and_counted(cornell16, monkeypatch):
-    import reuse_torch.integrators.ilfr as ilfr
-
     scene, tracer = cornell16
     real = ilfr.path_radiance
 

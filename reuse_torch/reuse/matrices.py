@@ -16,6 +16,12 @@ so the per-ray weights need never be held at once. With s_k^2 = Var[psi_k],
 
 H_p is computed on luminance weights w^Y = Y(c) u, a scalar per ray as in
 the paper; A and B are kept per RGB channel so V_p and C_p are exact per channel.
+
+The image A psi / N_s is formed two ways, equal up to the order of the
+additions: by the fused numba kernel that also yields H_p, V_p and C_p in the
+same pass over the entries (``ReuseMatrices.pixel_terms``, ``apply``), and
+as torch sparse products on the per-channel CSR matrices A_c [P, M]
+(``channel_csr``, ``apply_torch``).
 """
 
 from __future__ import annotations
@@ -29,7 +35,6 @@ import torch
 
 from ..color import LUMA
 from ..numba_math import luminance3
-
 
 
 @dataclass
@@ -66,17 +71,38 @@ class ReuseMatrices:
         return _mask_prefixes(self.start, self.length, len(self.col)).nonzero()[0]
 
     def csr(self, values: np.ndarray | None = None) -> torch.Tensor:
-        """torch sparse CSR [P, M] of per-entry ``values`` [E] (default: A's luminance)."""
+        """torch sparse CSR [P, M] float64 of per-entry ``values`` [E] (default: A's luminance)."""
         values = self.A @ LUMA if values is None else values
+        return self._csr_tensors([values])[0]
+
+    def channel_csr(self) -> list[torch.Tensor]:
+        """A_c for c = R, G, B: three torch sparse CSR matrices [P, M] float64 (sharing row and column indices)."""
+        return self._csr_tensors([self.A[:, c] for c in range(3)])
+
+    def apply_torch(self, psi, A: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Indirect radiance [P, 3] = A psi / N_s (eq. 2) as torch sparse products, psi [M, 3] (numpy or torch).
+
+        One ``torch.mv`` per channel, I_c = A_c psi_c / N_s, with ``A`` from
+        :meth:`channel_csr` (built here if not given). The same image as
+        :meth:`apply` (the fused kernel) up to the order of the additions.
+        """
+        A = self.channel_csr() if A is None else A
+        psi = torch.as_tensor(psi, dtype=torch.float64)
+        ns = torch.from_numpy(self.n_support)[:, None]
+        out = torch.stack([torch.mv(A_c, psi[:, c].contiguous()) for c, A_c in enumerate(A)], 1)
+        return torch.where(ns > 0, out / torch.where(ns > 0, ns, 1.0), 0.0)
+
+    def _csr_tensors(self, values: list[np.ndarray]) -> list[torch.Tensor]:
+        """torch sparse CSR [P, M] float64 of each per-entry array in ``values`` [E], one shared index structure."""
         e = self.entries()
         crow = np.zeros(self.num_pixels + 1, np.int64)
         np.cumsum(self.length, out=crow[1:])
+        crow_t, col_t = torch.from_numpy(crow), torch.from_numpy(self.col[e])
         with warnings.catch_warnings():  # torch's "sparse CSR is beta" notice, once per call site
             warnings.simplefilter("ignore", UserWarning)
-            return torch.sparse_csr_tensor(
-                torch.from_numpy(crow), torch.from_numpy(self.col[e]), torch.from_numpy(np.ascontiguousarray(values[e])),
-                size=(self.num_pixels, self.num_samples), dtype=torch.float64, check_invariants=False,
-            )
+            return [torch.sparse_csr_tensor(crow_t, col_t, torch.from_numpy(np.ascontiguousarray(v[e])),
+                                            size=(self.num_pixels, self.num_samples), dtype=torch.float64,
+                                            check_invariants=False) for v in values]
 
     def pixel_terms(self, psi: np.ndarray, s2: np.ndarray | None = None) -> "PixelTerms":
         """Everything per pixel in one pass over the entries (:func:`_row_terms`)."""

@@ -1,6 +1,6 @@
 """Samplers of the two-stage adaptive scheme: stage-1 result -> per-pixel scores -> stage-2 counts.
 
-samplers.md and method.md, section 5. Look a sampler up by name or by a
+README, Methods M5 and M7. Look a sampler up by name or by a
 config spec ``{type: name, **params}``::
 
     sampler = get_sampler({"type": "contrast", "thresholds": [0.4, 0.3, 0.6]})

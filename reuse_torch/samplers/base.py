@@ -1,10 +1,10 @@
 """Stage-1 data, the sampler interface and the sampler registry.
 
-The two-stage adaptive scheme (method.md, section 5): stage 1 renders at a
+The two-stage adaptive scheme (README, Method M5): stage 1 renders at a
 low rate and yields a :class:`Stage1`; a :class:`Sampler` maps it to a
 non-negative per-pixel score [P]; :func:`~reuse_torch.samplers.allocation.allocate`
 turns the scores into integer stage-2 counts summing exactly to the budget
-(samplers.md). Each sampler declares the Stage1 fields it reads in ``needs``,
+(README, Method M7). Each sampler declares the Stage1 fields it reads in ``needs``,
 so the pipeline computes only what :func:`requirements` asks for.
 
 Conventions: P = width * height pixels, pixel index p = y * width + x (row
@@ -56,7 +56,7 @@ class Stage1:
     - G-buffer ``normal`` [P, 3], ``albedo`` [P, 3], ``depth`` [P] (in [0, 1])
       and their variances over the pixel's samples ``normal_var``,
       ``albedo_var``, ``depth_var``.
-    - AAF (aaf.md): second-hit distances ``z_min``, ``z_max`` [P], pixel
+    - AAF (README, Method M8): second-hit distances ``z_min``, ``z_max`` [P], pixel
       footprint ``footprint`` [P] (d = 2 t tan(fov/2) / H).
     - ILFR: ``matrices`` (stage-1 :class:`ReuseMatrices`), ``heuristic`` [P]
       (H_p if precomputed), ``psi`` [M, 3] and ``psi_var`` [M, 3] (cached

@@ -1,7 +1,7 @@
-"""``covariance_var``: the covariance term with per-sample variances (samplers.md, "beyond the paper").
+"""``covariance_var``: the covariance term with per-sample variances (README, Method M7, beyond the paper).
 
 The seed paper's stated future work: keep Var[psi_k] = s_k^2 in the
-covariance term of eq. 7 instead of assuming it constant (method.md, section 3),
+covariance term of eq. 7 instead of assuming it constant (README, Method M3),
 
     C_{p,c} = sum_k (A_{p,k,c}^2 - B_{p,k,c}) s_{k,c}^2          (per channel, terms clamped at 0)
     s_p     = sum_c Y_c C_{p,c},   (Y_R, Y_G, Y_B) = (0.2126, 0.7152, 0.0722)

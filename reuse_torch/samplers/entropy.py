@@ -1,4 +1,4 @@
-"""``entropy``: inner-pixel entropy and inter-pixel coherence (samplers.md).
+"""``entropy``: inner-pixel entropy and inter-pixel coherence (README, Method M7).
 
 Xu et al., hybrid refinement criterion after Rigau, Feixas, Sbert ("Entropy-
 based adaptive sampling", Graphics Interface 2003). For n non-negative

@@ -1,4 +1,4 @@
-"""``relvar``: production-style relative-variance allocation (samplers.md, "beyond the paper").
+"""``relvar``: production-style relative-variance allocation (README, Method M7, beyond the paper).
 
     std_p = sqrt(sum_c Y_c var_{p,c})          (luminance-weighted variance of the stage-1 pixel mean)
     s_p   = std_p / sqrt(Y(m_p)^2 + eps),      eps = 1e-2, m_p = stage-1 pixel mean

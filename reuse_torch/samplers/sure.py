@@ -1,4 +1,4 @@
-"""``sure``: SURE-estimated error of a cross-bilateral filter bank (samplers.md).
+"""``sure``: SURE-estimated error of a cross-bilateral filter bank (README, Method M7).
 
 Li, Wu, Chuang, "SURE-based optimization for adaptive sampling and
 reconstruction", ACM TOG 31(6), 2012 (their SBF code). Over the stage-1
