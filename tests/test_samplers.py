@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from reuse_torch.errors import InputError
+from reuse_torch.params import Parameters
 from reuse_torch.reuse.matrices import ReuseMatrices
 from reuse_torch.samplers import (
     SAMPLERS,
@@ -81,8 +82,8 @@ def test_geometric_by_hand():
     # pixel 1: 0.4 * 7.84 * 2^2 * 1^2 = 12.544
     assert s[1] == pytest.approx(12.544, rel=1e-12)
     np.testing.assert_array_equal(s[2:], 0.0)  # z_min <= 0, NaN, inf
-    # Stage1's AAF constants are used: c = 0.2, mu = 0.7 at pixel 1: 0.2 * 7.84 * 1.7^2
-    s2 = get_sampler("geometric")(Stage1(3, 2, z_min=z_min, z_max=z_max, footprint=d, aaf_c=0.2, aaf_mu=0.7))
+    # the sampler's AAF constants are used: c = 0.2, mu = 0.7 at pixel 1: 0.2 * 7.84 * 1.7^2
+    s2 = get_sampler({"type": "geometric", "c": 0.2, "mu": 0.7})(Stage1(3, 2, z_min=z_min, z_max=z_max, footprint=d))
     assert s2[1] == pytest.approx(0.2 * 7.84 * 1.7**2, rel=1e-12)
 
 
@@ -360,7 +361,7 @@ def test_registry_lookup():
 
 
 def test_registry_errors_name_the_field():
-    with pytest.raises(InputError, match=r"unknown sampler 'x'; known: \[.*'contrast'") as e:
+    with pytest.raises(InputError, match=r"unknown sampler 'x'; known: .*\bcontrast\b") as e:
         get_sampler("x")
     assert e.value.field == "sampler"
     with pytest.raises(InputError, match="unknown parameter 'foo'") as e:
@@ -386,11 +387,14 @@ def test_requirements_union():
 def toy_sampler():
     """A sampler defined and registered from outside the package: s_p = Y(mean_p)^2 * weight."""
 
+    class ToyParams(Parameters):
+        weight: float = 1.0
+
     @register_sampler
     class ToySampler(Sampler):
         name = "toy_test"
         needs = frozenset({"mean"})
-        defaults = {"weight": 1.0}
+        Params = ToyParams
 
         def score(self, stage1):
             return self.weight * (stage1.mean @ np.array(Y)) ** 2
