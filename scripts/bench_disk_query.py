@@ -32,6 +32,13 @@ from tests.synthetic import cornell_like_points, cornell_like_samples, cosine_di
 EPS = 1e-3 * math.sqrt(3.0) / 1.7
 
 
+def cornell_like_rays(num_rays: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Reconstruction rays in the room: origins on the visible walls [R, 3], cosine directions [R, 3]."""
+    rng = np.random.default_rng(seed + 1)
+    x, nx = cornell_like_points(num_rays, rng, EPS)
+    return x, cosine_directions(nx, rng)
+
+
 def benchmark_query(num_disks: int = 65536, num_rays: int = 1 << 20, seed: int = 0) -> dict:
     """Time the pass-2 query on the Cornell-like room; prints and returns rays/s and counters."""
     h, n, o = cornell_like_samples(num_disks, seed)
@@ -41,9 +48,7 @@ def benchmark_query(num_disks: int = 65536, num_rays: int = 1 << 20, seed: int =
     t0 = time.perf_counter()
     bvh = build_disk_bvh(h, n, radii)
     t_build = time.perf_counter() - t0
-    rng = np.random.default_rng(seed + 1)
-    x, nx = cornell_like_points(num_rays, rng, EPS)
-    w = cosine_directions(nx, rng)
+    x, w = cornell_like_rays(num_rays, seed)
     query_disks(bvh, x[:1024], w[:1024], EPS)  # warm the numba cache
     t0 = time.perf_counter()
     res = query_disks(bvh, x, w, EPS)
@@ -67,9 +72,7 @@ def speedup_over_bruteforce(num_disks: int, num_rays: int = 200, seed: int = 0) 
     h, n, o = cornell_like_samples(num_disks, seed)
     radii = compute_radii(h, n, o, EPS)
     bvh = build_disk_bvh(h, n, radii)
-    rng = np.random.default_rng(seed + 1)
-    x, nx = cornell_like_points(num_rays, rng, EPS)
-    w = cosine_directions(nx, rng)
+    x, w = cornell_like_rays(num_rays, seed)
     query_disks(bvh, x, w, EPS)
     t0 = time.perf_counter()
     fast = query_disks(bvh, x, w, EPS)
