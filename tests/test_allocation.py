@@ -1,4 +1,4 @@
-"""Property tests of reuse_torch.samplers.allocation.allocate (samplers.md, "Allocation")."""
+"""Property tests of reuse_torch.samplers.allocation.allocate (README, Method M7, allocation)."""
 
 from __future__ import annotations
 

@@ -191,7 +191,7 @@ def test_entropy_by_hand():
 
 
 def sure_reference(st: Stage1, scales=(0.0, 1.0, 2.0, 4.0), smooth=4.0, eps=1e-3) -> np.ndarray:
-    """SURE score by plain loops over pixels and taps, straight from samplers.md."""
+    """SURE score by plain loops over pixels and taps, straight from README, Method M7."""
     H, W = st.height, st.width
     y, v = st.as_image(st.mean), st.as_image(st.var)
     feats = [(st.as_image(st.normal), st.as_image(st.normal_var), 0.8),

@@ -1,7 +1,7 @@
-"""Scores -> integer stage-2 sample counts with an exact budget (samplers.md, "Allocation").
+"""Scores -> integer stage-2 sample counts with an exact budget (README, Method M7, allocation).
 
-One routine shared by every sampler (method.md, section 5: "integer counts
-whose sum is exactly M_2; document the rounding rule").
+One routine shared by every sampler: integer counts whose sum is exactly
+M_2, by a documented rounding rule (README, Method M5).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``contrast``: Mitchell's contrast refinement test (samplers.md).
+"""``contrast``: Mitchell's contrast refinement test (README, Method M7).
 
 Mitchell, "Generating antialiased images at low sampling densities",
 SIGGRAPH 1987. Per channel c, over the stage-1 sample values of pixel p and

@@ -1,4 +1,4 @@
-"""``covariance``: the covariance heuristic of the seed paper (samplers.md; method.md, sections 4-5).
+"""``covariance``: the covariance heuristic of the seed paper (README, Methods M4, M5 and M7).
 
 "Variance analysis and adaptive sampling for indirect light path reuse"
 (JCST 2016), eqs. 8-9: with w_{p,i,k} the luminance weight of cached sample k
@@ -8,7 +8,7 @@ in reconstruction ray i of pixel p,
 
 computed from the stage-1 reuse matrices (:meth:`ReuseMatrices.heuristic`,
 which clamps each term at 0) or taken from ``Stage1.heuristic`` if given
-(e.g. the AAF window heuristic H_Omega, method.md section 6).
+(e.g. the AAF window heuristic H_Omega, README, Method M8).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``geometric``: the AAF per-pixel sample count (samplers.md; aaf.md).
+"""``geometric``: the AAF per-pixel sample count (README, Methods M7 and M8).
 
 Mehta, Wang, Ramamoorthi, Durand, "Axis-aligned filtering for interactive
 physically-based diffuse indirect lighting", ACM TOG 32(4), 2013:

@@ -1,4 +1,4 @@
-"""``oracle``: the measured variance of the final estimator (samplers.md, "beyond the paper").
+"""``oracle``: the measured variance of the final estimator (README, Method M7, beyond the paper).
 
     s_p = Var_seeds[I_p]   (``Stage1.oracle_variance``, from a many-seed run)
 

@@ -1,4 +1,4 @@
-"""``uniform``: every pixel scores the same (samplers.md; the original ILFR / AAF).
+"""``uniform``: every pixel scores the same (README, Method M7; the original ILFR / AAF).
 
     s_p = 1
 """
