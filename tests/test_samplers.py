@@ -82,7 +82,7 @@ def test_geometric_by_hand():
     # pixel 1: 0.4 * 7.84 * 2^2 * 1^2 = 12.544
     assert s[1] == pytest.approx(12.544, rel=1e-12)
     np.testing.assert_array_equal(s[2:], 0.0)  # z_min <= 0, NaN, inf
-    # the sampler's constants are used: c = 0.2, mu = 0.7 at pixel 1: 0.2 * 7.84 * 1.7^2
+    # the sampler's AAF constants are used: c = 0.2, mu = 0.7 at pixel 1: 0.2 * 7.84 * 1.7^2
     s2 = get_sampler({"type": "geometric", "c": 0.2, "mu": 0.7})(Stage1(3, 2, z_min=z_min, z_max=z_max, footprint=d))
     assert s2[1] == pytest.approx(0.2 * 7.84 * 1.7**2, rel=1e-12)
 
@@ -191,7 +191,7 @@ def test_entropy_by_hand():
 
 
 def sure_reference(st: Stage1, scales=(0.0, 1.0, 2.0, 4.0), smooth=4.0, eps=1e-3) -> np.ndarray:
-    """SURE score by plain loops over pixels and taps, straight from samplers.md."""
+    """SURE score by plain loops over pixels and taps, straight from README, Method M7."""
     H, W = st.height, st.width
     y, v = st.as_image(st.mean), st.as_image(st.var)
     feats = [(st.as_image(st.normal), st.as_image(st.normal_var), 0.8),
@@ -361,7 +361,7 @@ def test_registry_lookup():
 
 
 def test_registry_errors_name_the_field():
-    with pytest.raises(InputError, match=r"unknown sampler 'x'; known: .*contrast") as e:
+    with pytest.raises(InputError, match=r"unknown sampler 'x'; known: .*\bcontrast\b") as e:
         get_sampler("x")
     assert e.value.field == "sampler"
     with pytest.raises(InputError, match="unknown parameter 'foo'") as e:

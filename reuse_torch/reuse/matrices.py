@@ -1,6 +1,6 @@
 """Pixel-level reuse matrices A and B, the image I = direct + A psi / N_s, and the variance split.
 
-method.md, sections 2-4 (the seed paper's eqs. 1-9). Reconstruction ray i
+README, Methods M2-M4 (the seed paper's eqs. 1-9). Reconstruction ray i
 of pixel p combines cached samples with weights w_{p,i,k} = c_{p,i} u_{p,i,k}
 (c = rho at the primary hit, per RGB channel; u the reconstruction weights).
 Aggregated per pixel,
@@ -16,6 +16,12 @@ so the per-ray weights need never be held at once. With s_k^2 = Var[psi_k],
 
 H_p is computed on luminance weights w^Y = Y(c) u, a scalar per ray as in
 the paper; A and B are kept per RGB channel so V_p and C_p are exact per channel.
+
+The image A psi / N_s is formed two ways, equal up to the order of the
+additions: by the fused numba kernel that also yields H_p, V_p and C_p in the
+same pass over the entries (``ReuseMatrices.pixel_terms``, ``apply``), and
+as torch sparse products on the per-channel CSR matrices A_c [P, M]
+(``channel_csr``, ``apply_torch``).
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ import numba
 import numpy as np
 import torch
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+from ..color import LUMA
+from ..numba_math import luminance3
 
 
 @dataclass
@@ -64,17 +71,38 @@ class ReuseMatrices:
         return _mask_prefixes(self.start, self.length, len(self.col)).nonzero()[0]
 
     def csr(self, values: np.ndarray | None = None) -> torch.Tensor:
-        """torch sparse CSR [P, M] of per-entry ``values`` [E] (default: A's luminance)."""
+        """torch sparse CSR [P, M] float64 of per-entry ``values`` [E] (default: A's luminance)."""
         values = self.A @ LUMA if values is None else values
+        return self._csr_tensors([values])[0]
+
+    def channel_csr(self) -> list[torch.Tensor]:
+        """A_c for c = R, G, B: three torch sparse CSR matrices [P, M] float64 (sharing row and column indices)."""
+        return self._csr_tensors([self.A[:, c] for c in range(3)])
+
+    def apply_torch(self, psi, A: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Indirect radiance [P, 3] = A psi / N_s (eq. 2) as torch sparse products, psi [M, 3] (numpy or torch).
+
+        One ``torch.mv`` per channel, I_c = A_c psi_c / N_s, with ``A`` from
+        :meth:`channel_csr` (built here if not given). The same image as
+        :meth:`apply` (the fused kernel) up to the order of the additions.
+        """
+        A = self.channel_csr() if A is None else A
+        psi = torch.as_tensor(psi, dtype=torch.float64)
+        ns = torch.from_numpy(self.n_support)[:, None]
+        out = torch.stack([torch.mv(A_c, psi[:, c].contiguous()) for c, A_c in enumerate(A)], 1)
+        return torch.where(ns > 0, out / torch.where(ns > 0, ns, 1.0), 0.0)
+
+    def _csr_tensors(self, values: list[np.ndarray]) -> list[torch.Tensor]:
+        """torch sparse CSR [P, M] float64 of each per-entry array in ``values`` [E], one shared index structure."""
         e = self.entries()
         crow = np.zeros(self.num_pixels + 1, np.int64)
         np.cumsum(self.length, out=crow[1:])
+        crow_t, col_t = torch.from_numpy(crow), torch.from_numpy(self.col[e])
         with warnings.catch_warnings():  # torch's "sparse CSR is beta" notice, once per call site
             warnings.simplefilter("ignore", UserWarning)
-            return torch.sparse_csr_tensor(
-                torch.from_numpy(crow), torch.from_numpy(self.col[e]), torch.from_numpy(np.ascontiguousarray(values[e])),
-                size=(self.num_pixels, self.num_samples), dtype=torch.float64, check_invariants=False,
-            )
+            return [torch.sparse_csr_tensor(crow_t, col_t, torch.from_numpy(np.ascontiguousarray(v[e])),
+                                            size=(self.num_pixels, self.num_samples), dtype=torch.float64,
+                                            check_invariants=False) for v in values]
 
     def pixel_terms(self, psi: np.ndarray, s2: np.ndarray | None = None) -> "PixelTerms":
         """Everything per pixel in one pass over the entries (:func:`_row_terms`)."""
@@ -124,6 +152,12 @@ class PixelTerms:
         k = P if with_variance else 0
         return PixelTerms(np.zeros((P, 3)), np.zeros(P), np.zeros((k, 3)), np.zeros((k, 3)))
 
+    def assign(self, pixels, block: "PixelTerms") -> None:
+        """Write the terms of a block of pixels (an index or slice into P) into these."""
+        for name in ("indirect", "heuristic", "V", "C"):
+            if len(getattr(block, name)):
+                getattr(self, name)[pixels] = getattr(block, name)
+
     def predicted_variance(self, n_support: np.ndarray) -> np.ndarray:
         """(V + C) / N_s^2 [P, 3] (eq. 3)."""
         ns2 = (n_support**2)[:, None]
@@ -142,7 +176,7 @@ def _row_terms(start, length, col, A, B, B_lum, n_support, psi, s2, indirect, he
             acc0 += A[e, 0] * psi[k, 0]
             acc1 += A[e, 1] * psi[k, 1]
             acc2 += A[e, 2] * psi[k, 2]
-            a_y = 0.2126 * A[e, 0] + 0.7152 * A[e, 1] + 0.0722 * A[e, 2]
+            a_y = luminance3(A[e, 0], A[e, 1], A[e, 2])
             h += max(a_y * a_y - B_lum[e], 0.0)
             if with_var:
                 for c in range(3):
@@ -164,7 +198,6 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
     unique disks from out_base[j] on (room for the larger of its entries and
     its fallback row); a pixel with no supported ray writes its fallback row instead.
     """
-    luma = (0.2126, 0.7152, 0.0722)
     for j in numba.prange(len(out_len)):
         r0, r1 = j * rays_per_pixel, (j + 1) * rays_per_pixel
         ns = 0
@@ -177,11 +210,10 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
             for t in range(n_fb):
                 e = fb_ptr[j] + t
                 out_col[base + t] = fb_idx[e]
-                y = 0.0
                 for c in range(3):
                     out_a[base + t, c] = fb_rho[e, c]
                     out_b[base + t, c] = fb_rho[e, c] ** 2
-                    y += luma[c] * fb_rho[e, c]
+                y = luminance3(fb_rho[e, 0], fb_rho[e, 1], fb_rho[e, 2])
                 out_bl[base + t] = y * y
             out_len[j] = n_fb
             n_support[j] = fb_count[j]
@@ -211,12 +243,11 @@ def _aggregate_kernel(ray_ptr, disk_idx, weight, rho, supported, rays_per_pixel,
                     out_b[base + n_out, c] = 0.0
                 out_bl[base + n_out] = 0.0
             r = ray_of[order[t]]
-            y = 0.0
+            w = (rho[r, 0] * weight[e], rho[r, 1] * weight[e], rho[r, 2] * weight[e])  # w_{p,i,k} = c_{p,i} u_{p,i,k}
             for c in range(3):
-                w = rho[r, c] * weight[e]
-                out_a[base + n_out, c] += w
-                out_b[base + n_out, c] += w * w
-                y += luma[c] * w
+                out_a[base + n_out, c] += w[c]
+                out_b[base + n_out, c] += w[c] * w[c]
+            y = luminance3(w[0], w[1], w[2])
             out_bl[base + n_out] += y * y
         out_len[j] = n_out + 1
 
@@ -238,7 +269,7 @@ def aggregate_pixels(
     c_{p,i}; supported [R] bool says which rays count in N_s (a ray that sees
     no surface is supported with value 0). ``fallback`` = (ptr [P+1], sample
     index, rho_o [., 3], pass-1 ray count [P]) of each pixel's own pass-1
-    samples, used where no ray is supported (ilfr.md step 6).
+    samples, used where no ray is supported (README, Method M6, step 6).
     """
     P = (len(ray_ptr) - 1) // rays_per_pixel
     fb_ptr, fb_idx, fb_rho, fb_count = fallback
@@ -261,15 +292,3 @@ def _mask_prefixes(starts: np.ndarray, lengths: np.ndarray, total: int) -> np.nd
     np.add.at(delta, starts, 1)
     np.add.at(delta, starts + lengths, -1)
     return np.cumsum(delta[:-1]) > 0
-
-
-def heuristic_bruteforce(w: np.ndarray) -> float:
-    """H_p by the paper's double sum, eq. (8): sum_k sum_i sum_{j != i} w_{i,k} w_{j,k}; w [N, M]. O(N^2 M)."""
-    N, M = w.shape
-    total = 0.0
-    for k in range(M):
-        for i in range(N):
-            for j in range(N):
-                if i != j:
-                    total += w[i, k] * w[j, k]
-    return total

@@ -1,6 +1,6 @@
 """Samplers of the two-stage adaptive scheme: stage-1 result -> per-pixel scores -> stage-2 counts.
 
-samplers.md and method.md, section 5. Look a sampler up by name or by a
+README, Methods M5 and M7. Look a sampler up by name or by a
 config spec ``{type: name, **params}``::
 
     sampler = get_sampler({"type": "contrast", "thresholds": [0.4, 0.3, 0.6]})
@@ -14,17 +14,16 @@ a plugin file or an entry point, see :mod:`reuse_torch.registry`).
 
 from __future__ import annotations
 
+from ..color import LUMA, luminance
 from .allocation import allocate, largest_remainder, water_fill
 from .base import (
     EXTERNAL_FIELDS,
     FIELD_SHAPES,
-    LUMA,
     SAMPLERS,
     Sampler,
     SamplerChoice,
     Stage1,
     get_sampler,
-    luminance,
     pixel_moments,
     register_sampler,
     requirements,

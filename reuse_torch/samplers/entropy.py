@@ -1,4 +1,4 @@
-"""``entropy``: inner-pixel entropy and inter-pixel coherence (samplers.md).
+"""``entropy``: inner-pixel entropy and inter-pixel coherence (README, Method M7).
 
 Xu et al., hybrid refinement criterion after Rigau, Feixas, Sbert ("Entropy-
 based adaptive sampling", Graphics Interface 2003). For n non-negative
@@ -23,9 +23,10 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from ..color import LUMA
 from ..film import pixel_sum
 from ..params import Parameters
-from .base import LUMA, Sampler, Stage1, register_sampler
+from .base import Sampler, Stage1, register_sampler
 
 
 def tsallis_coherence(n: np.ndarray, sum_y: np.ndarray, sum_y2: np.ndarray) -> np.ndarray:

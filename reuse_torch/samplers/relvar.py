@@ -1,4 +1,4 @@
-"""``relvar``: production-style relative-variance allocation (samplers.md, "beyond the paper").
+"""``relvar``: production-style relative-variance allocation (README, Method M7, beyond the paper).
 
     std_p = sqrt(sum_c Y_c var_{p,c})          (luminance-weighted variance of the stage-1 pixel mean)
     s_p   = std_p / sqrt(Y(m_p)^2 + eps),      eps = 1e-2, m_p = stage-1 pixel mean
@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from ..color import LUMA
 from ..params import Parameters
-from .base import LUMA, Sampler, Stage1, register_sampler
+from .base import Sampler, Stage1, register_sampler
 
 
 class RelVarParams(Parameters):
