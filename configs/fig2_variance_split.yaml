@@ -1,4 +1,4 @@
-# Figure 2 (method.md, section 7): the variance of ILFR splits into a variance
+# Figure 2 (README, Method M3): the variance of ILFR splits into a variance
 # term and a covariance term. (a) M_p = 1, N = 128; (b) M_p = 16, N = 128
 # (variance-term dominated); (c) M_p = 1, N = 1024 (covariance-term dominated).
 # Claim: Var(a) ~ Var(b) + Var(c), read off images/*.exr (variance layer) and

@@ -1,5 +1,5 @@
 # Figure 5: the samplers side by side at N_2 = 512 with the seed paper's fair
-# settings (samplers.md, "Fair comparisons"): covariance with M_1 = 1, N_1 = 16,
+# settings (README, Method M7, fair comparisons; paper Sect. 4.3): covariance with M_1 = 1, N_1 = 16,
 # stage 1 pooled, Mbar_2 = 7; the image-space baselines with M_1 = 16, stage 1
 # not pooled, Mbar_2 = 8; uniform ILFR at M_p = 8 as the baseline.
 # Paper's RMSE order: covariance < geometric < contrast < entropy < SURE = uniform.

@@ -113,7 +113,7 @@ class Camera:
         return right, true_up, fwd
 
     def pixel_footprint(self, distance: torch.Tensor) -> torch.Tensor:
-        """Width of one pixel at camera distance ``distance`` (aaf.md: d = 2 t tan(fov/2) / H)."""
+        """Width of one pixel at camera distance ``distance`` (README, Method M8: d = 2 t tan(fov/2) / H)."""
         return 2.0 * distance * math.tan(math.radians(self.fov_y_deg) / 2) / self.height
 
     def generate_rays(self, pixel: torch.Tensor, jitter: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -2,7 +2,7 @@
 
 Every random number is a pure function of (seed, pass, sample index,
 dimension), so an image never depends on how the work was split into chunks
-or workers (design.md, "Randomness"). The hash is SplitMix64's finaliser
+or workers (README, Method M11). The hash is SplitMix64's finaliser
 (Steele, Lea, Flood, "Fast splittable pseudorandom number generators",
 OOPSLA 2014) applied twice; the key comes from numpy's SeedSequence, which
 hashes (seed, pass tag) with a stable, documented algorithm.

@@ -2,7 +2,7 @@
 
 embreex takes float32 [R, 3] arrays, traces serially on the calling thread
 and releases the GIL, so a small thread pool splits each batch across the
-cores (design.md: ~1.3-1.6x on two cores). Its ``tnear`` is fixed at 0, so
+cores (README, Method M13: ~1.3x on two cores). Its ``tnear`` is fixed at 0, so
 ray origins are offset off the surface instead, with the integer-ULP method
 of Waechter and Binder, "A fast and robust method for avoiding
 self-intersection", Ray Tracing Gems, ch. 6, 2019, made scale-aware by

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Check the seed paper's relative claims (method.md, section 7) on finished experiments.
+"""Check the seed paper's relative claims (README, Method M12; the paper's Figs. 2-8) on finished experiments.
 
 Reads ``results/<exp>/results.csv`` and the per-point mean/variance EXRs the
 harness wrote (``images/<point_id>.exr``) and prints, per figure, the numbers

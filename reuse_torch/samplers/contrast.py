@@ -15,6 +15,7 @@ import math
 from typing import Annotated
 
 import numpy as np
+import torch
 from pydantic import Field, field_validator
 
 from ..params import Parameters
@@ -32,14 +33,17 @@ def pixel_extrema(sample_pixel: np.ndarray, sample_value: np.ndarray, num_pixels
 
 
 def neighbourhood_max(img: np.ndarray, radius: int = 1) -> np.ndarray:
-    """Max over the (2r+1)^2 window of [H, W, ...]; out-of-image taps are ignored (padded with -inf)."""
-    H, W = img.shape[:2]
-    pad = np.pad(img, [(radius, radius), (radius, radius)] + [(0, 0)] * (img.ndim - 2), constant_values=-np.inf)
-    out = np.full_like(img, -np.inf)
-    for dy in range(2 * radius + 1):
-        for dx in range(2 * radius + 1):
-            np.maximum(out, pad[dy:dy + H, dx:dx + W], out=out)
-    return out
+    """Max over the (2r+1)^2 window of [H, W, C]; out-of-image taps are ignored.
+
+    A grey-scale dilation with a flat square structuring element
+    (``kornia.morphology.dilation``, geodesic border: taps outside the image do
+    not count), exact in float64; -inf marks pixels without samples.
+    """
+    import kornia
+
+    t = torch.from_numpy(np.ascontiguousarray(img, np.float64)).permute(2, 0, 1)[None]
+    se = torch.ones(2 * radius + 1, 2 * radius + 1, dtype=torch.float64)
+    return kornia.morphology.dilation(t, se, border_type="geodesic", engine="unfold")[0].permute(1, 2, 0).numpy()
 
 
 def michelson_contrast(hi: np.ndarray, lo: np.ndarray, eps: float = 1e-12) -> np.ndarray:

@@ -7,7 +7,8 @@ from pathlib import Path
 from ..errors import SceneError
 from .builtin import BUILTIN_SCENES, builtin_scene, register_scene
 from .loader import load_scene
-from .scene import Emitters, Material, Scene, luminance
+from ..color import luminance
+from .scene import Emitters, Material, Scene
 
 SCENE_FILE_SUFFIXES = (".yaml", ".yml")
 

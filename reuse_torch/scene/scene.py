@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from ..camera import Camera
+from ..color import luminance
 from ..errors import SceneError
 
 #: the largest |coordinate| of a vertex or of the camera (float32 ray tracing; see the module docstring)
@@ -234,7 +235,7 @@ class Scene:
 
     @property
     def epsilon(self) -> float:
-        """Scene-scaled epsilon (ilfr.md: 1e-3 x scene diagonal / 1.7)."""
+        """Scene-scaled epsilon (README, Method M0: 1e-3 x scene diagonal / 1.7)."""
         return 1e-3 * self.diagonal / 1.7
 
     def normals(self) -> torch.Tensor:
@@ -321,11 +322,6 @@ def _too_far(coordinate: float) -> str:
             "and its ray-triangle test multiplies three coordinates, which overflows (hits are lost, the image goes "
             "dark); scale the scene down (radiance does not depend on the unit of length)")
 
-
-def luminance(rgb: torch.Tensor) -> torch.Tensor:
-    """Y = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709) over the last axis."""
-    w = torch.tensor([0.2126, 0.7152, 0.0722], dtype=rgb.dtype)
-    return (rgb * w).sum(-1)
 
 
 def degenerate_mask(tri: np.ndarray, rel_tol: float = 1e-12) -> np.ndarray:
