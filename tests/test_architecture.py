@@ -16,7 +16,7 @@ LAYERS = [
     {"reuse"},
     {"samplers"},
     {"integrators"},
-    {"external", "harness"},
+    {"external", "harness", "report_page"},
     {"cli", "__main__"},
 ]
 #: library files allowed over MAX_LINES, with the reason in their docstring

@@ -19,6 +19,8 @@ Everything here is derived from ``runs/<run_id>.json`` and ``runs/<run_id>.exr``
   (the variance maps side by side on one log colour scale).
 - ``report.json``: the config, the reference, the points, run counts, the
   files, versions, git revision and machine.
+- ``index.html`` (+ ``page/``): the interactive page, built from the files
+  above by :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -224,8 +226,7 @@ def aggregate_images(exp: Experiment, exp_dir: Path, ps: PointStats) -> tuple[di
     out: dict[str, np.ndarray] = {}
     for name, var_name in (("image", "variance"), ("indirect", "indirect_variance")):
         if name in moments and moments[name].count == len(ps.records):
-            if name == "image":
-                out["image"] = np.asarray(moments[name].mean)
+            out[name] = np.asarray(moments[name].mean)  # the indirect mean: the page's indirect views
             if moments[name].count >= 2:
                 out[var_name] = np.asarray(moments[name].variance(ddof=1))
     for name in MEAN_LAYERS:  # only layers every finished run has
@@ -339,6 +340,7 @@ class ReportFiles:
     ok: int
     failed: int
     missing: int
+    page: Path | None = None  # index.html, the interactive page (harness/page.py)
 
 
 def write_report(exp: Experiment, out_root: str | os.PathLike = "results") -> ReportFiles:
@@ -395,10 +397,13 @@ def write_report(exp: Experiment, out_root: str | os.PathLike = "results") -> Re
                     "sampler": ps.point.sampler.spec if ps.point.sampler else None, "params": ps.point.params,
                     "runs": [r.run_id for r in ps.runs]} for ps in stats],
         "runs": {"total": len(records), "ok": n_ok, "failed": n_failed, "missing": n_missing},
-        "files": {"csv": rel(csv_path), "markdown": rel(md_path), "runs": "runs/",
+        "files": {"csv": rel(csv_path), "markdown": rel(md_path), "runs": "runs/", "page": "index.html",
                   "images": [rel(p) for p in images if str(p).endswith(".exr")], "plots": [rel(p) for p in plots]},
         "csv_columns": csv_columns(exp),
         "environment": environment(),
     }
     manifest_path = atomic_write_json(exp_dir / "report.json", manifest)
-    return ReportFiles(csv_path, md_path, manifest_path, images, plots, n_ok, n_failed, n_missing)
+    from .page import write_experiment_page  # the page reads what was just written (report.json, CSV, images)
+
+    page = write_experiment_page(exp_dir)
+    return ReportFiles(csv_path, md_path, manifest_path, images, plots, n_ok, n_failed, n_missing, page)
