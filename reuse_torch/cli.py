@@ -8,6 +8,11 @@ Subcommands:
   ilfr --help`` lists them, with defaults);
 - ``run CONFIG [--quick]``: an experiment config (``configs/``; schema in
   ``reuse_torch/harness/config.py``) into ``<out>/<name>/``;
+- ``report RESULTS_DIR``: rebuild an experiment's tables, images, plots and
+  interactive page (``index.html``) from its folder (after an interrupted
+  or resumed run; ``--page-only``: the page alone, from the folder's files);
+- ``compare A.exr [B.exr ...] --reference REF.exr --out DIR``: metrics and
+  the interactive page for any EXRs (ours, Mitsuba's, pbrt's);
 - ``list [scenes|methods|samplers]``: what is available, one line each.
 
 ``--plugin FILE.py`` or ``--plugin package.module`` (repeatable) imports
@@ -138,6 +143,31 @@ def build_parser(method=None) -> argparse.ArgumentParser:
                    help="override the config's executor type (local process pool, Dask, or serial in-process)")
     x.add_argument("--workers", type=_int, default=None, help="override the executor's number of workers")
     _common_flags(x)
+
+    rp = sub.add_parser("report", help="rebuild an experiment's tables, images, plots and index.html from its folder",
+                        description="Rebuild <RESULTS_DIR>/: results.csv, results.md, images/, plots/, report.json "
+                                    "and index.html from the run records (runs/), e.g. after an interrupted run, with "
+                                    "the config named in report.json. --page-only rebuilds index.html alone from "
+                                    "the folder's files (no config needed).")
+    rp.add_argument("results_dir", metavar="RESULTS_DIR", help="an experiment's folder, e.g. results/tiny_quick")
+    rp.add_argument("--page-only", action="store_true",
+                    help="only index.html (and page/), from report.json, results.csv and the EXRs in the folder")
+    rp.add_argument("--quiet", "-q", action="count", default=0, help="no summary; twice: not even the paths written")
+    rp.add_argument("--plugin", action="append", default=[], metavar="FILE_OR_MODULE",
+                    help="import a plugin first (repeatable; the config's own plugins are imported anyway)")
+
+    c = sub.add_parser("compare", help="compare EXRs against a reference: metrics.csv and the interactive page",
+                       description="Compare EXRs (their 'image' layer, else the main RGB channels) against a "
+                                   "reference: DIR/metrics.csv and DIR/index.html (side-by-side viewer, error maps, "
+                                   "table). Works for any renderer's EXRs of the reference's size.")
+    c.add_argument("inputs", nargs="+", metavar="EXR", help="the images to compare")
+    c.add_argument("--reference", required=True, metavar="REF.exr", help="the reference EXR")
+    c.add_argument("--out", required=True, metavar="DIR", help="output folder for index.html, page/, metrics.csv")
+    c.add_argument("--metrics", default=None, metavar="M1,M2,...",
+                   help="comma-separated metrics (default: rmse,relmse,ssim,flip); also mse, psnr, and each "
+                        "with _indirect (needs an indirect layer)")
+    c.add_argument("--title", default=None, help="the page's title (default: the inputs' names)")
+    c.add_argument("--quiet", "-q", action="count", default=0, help="no table; twice: not even the paths written")
 
     lst = sub.add_parser("list", help="list the built-in scenes, the methods and the samplers, one line each")
     lst.add_argument("what", nargs="?", choices=("scenes", "methods", "samplers"), default=None)
@@ -346,14 +376,88 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"{exp.name}: {summary.total} runs ({summary.skipped} already finished, {summary.rendered} rendered, "
               f"{files.failed} failed) in {summary.time_s:.1f} s on executor {exp.executor.type}")
     if args.quiet < 2:
-        paths = (files.csv, files.markdown, files.manifest, *files.plots)
-        print(f"wrote {files.csv.parent}/: results.csv, results.md, report.json, plots/, images/" if args.quiet
+        paths = (files.csv, files.markdown, files.manifest, *files.plots, files.page)
+        print(f"wrote {files.csv.parent}/: results.csv, results.md, report.json, plots/, images/, index.html" if args.quiet
               else "\n".join(f"  wrote {p}" for p in paths))
     if summary.reference_error:
         print(f"reuse-torch: the reference failed: {summary.reference_error}", file=sys.stderr)
     for run_id, error in summary.failures:
         print(f"reuse-torch: run {run_id} failed: {error}", file=sys.stderr)
     return 1 if (files.failed or files.missing or summary.reference_error) else 0
+
+
+# --------------------------------------------------------------------------- report, compare
+def cmd_report(args: argparse.Namespace) -> int:
+    """``reuse-torch report RESULTS_DIR``: exit 0, or 1 if the experiment has failed or missing runs."""
+    from .harness.page import read_manifest, write_experiment_page
+
+    exp_dir = Path(args.results_dir)
+    if not exp_dir.is_dir():
+        raise InputError(exp_dir, None, "no such directory" if not exp_dir.exists() else "not a directory")
+    if args.page_only:
+        page = write_experiment_page(exp_dir)
+        if args.quiet < 2:
+            print(f"wrote {page}")
+        return 0
+    from .harness import load_config, write_report
+    from .plugins import load_plugins
+
+    load_plugins(args.plugin)
+    manifest = read_manifest(exp_dir)
+    config = _report_config(exp_dir, manifest)
+    exp = load_config(config, quick=bool(manifest.get("quick")), allow_large=True)
+    if exp.name != exp_dir.name:
+        raise InputError(config, "name", f"gives the experiment {exp.name!r}, the folder is {exp_dir.name!r} "
+                                         f"(renamed?); use --page-only to rebuild the page alone")
+    want = [p["point_id"] for p in manifest["points"]]
+    from .harness.runs import point_id
+
+    have = [point_id(exp, p) for p in exp.points]
+    if have != want:
+        raise InputError(config, "runs", f"the config's points differ from those in {exp_dir / 'report.json'} "
+                                         f"(edited since the run?); rerun `reuse-torch run {config}` or use --page-only")
+    files = write_report(exp, exp_dir.parent)
+    if not args.quiet:
+        print(f"{exp.name}: {files.ok} finished runs, {files.failed} failed, {files.missing} missing")
+    if args.quiet < 2:
+        print(f"wrote {files.csv.parent}/: results.csv, results.md, report.json, plots/, images/, index.html")
+    return 1 if (files.failed or files.missing) else 0
+
+
+def _report_config(exp_dir: Path, manifest: dict) -> Path:
+    """The config report.json names: as written (relative to the working directory of the run), or relative to
+    the folder's results root's parent (``results/<name>`` -> ``.``)."""
+    name = manifest.get("config")
+    if not name:
+        raise InputError(exp_dir / "report.json", "config", "names no config; use --page-only")
+    for cand in (Path(name), exp_dir.parent.parent / name):
+        if cand.is_file():
+            return cand
+    raise InputError(exp_dir / "report.json", "config", f"the config {name} is not found (from here or from "
+                                                         f"{exp_dir.parent.parent}); use --page-only")
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """``reuse-torch compare A.exr ... --reference REF.exr --out DIR``: exit 0."""
+    from .harness.compare import write_compare
+
+    metrics = None
+    if args.metrics is not None:
+        metrics = [m.strip() for m in args.metrics.split(",") if m.strip()]
+        if not metrics:
+            raise InputError(None, "--metrics", "no metric given")
+    page, csv_path, rows, notes = write_compare(args.inputs, args.reference, args.out, metrics, args.title)
+    for n in notes:
+        print(f"reuse-torch: note: {n}", file=sys.stderr)
+    if not args.quiet:
+        names = [k for k in rows[0] if k not in ("label", "file")]
+        width = max(len(r["label"]) for r in rows)
+        print(f"{'':{width}s}  " + "  ".join(f"{m:>12s}" for m in names))
+        for r in rows:
+            print(f"{r['label']:{width}s}  " + "  ".join(f"{r[m]:12.6g}" for m in names))
+    if args.quiet < 2:
+        print(f"wrote {page} and {csv_path}")
+    return 0
 
 
 # --------------------------------------------------------------------------- list
@@ -384,7 +488,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"render": cmd_render, "run": cmd_run, "list": cmd_list}
+COMMANDS = {"render": cmd_render, "run": cmd_run, "report": cmd_report, "compare": cmd_compare, "list": cmd_list}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,8 +55,8 @@ VIEWS: dict[str, ViewSpec] = {v.key: v for v in (
              "inferno", "log"),
     ViewSpec("abs", "|error|", "scalar", "per-pixel absolute error against the reference, mean_c |x - y| "
              "(experiments: of the mean over seeds, i.e. bias plus the noise left after averaging)", "inferno", "log"),
-    ViewSpec("variance", "variance", "scalar", "per-pixel variance over seeds (unbiased, channel mean)",
-             "magma", "log"),
+    ViewSpec("variance", "variance", "scalar", "per-pixel variance of the estimate, channel mean (experiments: "
+             "over seeds, unbiased; a path-traced EXR's own layer: sample variance / spp)", "magma", "log"),
     ViewSpec("indirect_variance", "variance (indirect)", "scalar", "per-pixel variance over seeds of the "
              "indirect layer (channel mean)", "magma", "log"),
     ViewSpec("heuristic", "heuristic", "scalar", "the covariance heuristic H_p = sum_k (A_pk^2 - B_pk) "
