@@ -39,3 +39,19 @@ def registry_snapshot():
     for reg, items in saved:
         reg._items.clear()
         reg._items.update(items)
+
+
+@pytest.fixture(scope="session")
+def tiny_quick(tmp_path_factory):
+    """``configs/example_tiny.yaml --quick`` (16x16, 2 seeds, 4 points), run in-process, report and page written:
+    (results root, experiment folder)."""
+    from pathlib import Path
+
+    from reuse_torch.harness import load_config, run_experiment, write_report
+
+    out = tmp_path_factory.mktemp("tiny_quick")
+    exp = load_config(Path(__file__).resolve().parent.parent / "configs" / "example_tiny.yaml",
+                      quick=True).with_executor("serial")
+    run_experiment(exp, out, progress=False)
+    write_report(exp, out)
+    return out, out / exp.name

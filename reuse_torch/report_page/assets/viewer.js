@@ -10,7 +10,8 @@
  *   RGB views:    v = clamp(x * 2^EV, 0, 1); byte = floor(255 * srgb(v) + 1/2)
  *   scalar views: t = (f(x) - f(vmin)) / (f(vmax) - f(vmin)) clamped, f = log10 or identity;
  *                 colour = colormap[floor(255 t + 1/2)]
- * State for tests and scripts: window.viewerState (mode, active, view, exposure, zoom, cx, cy, crop, cropStats).
+ * State for tests and scripts: window.viewerState (mode, active, view, exposure, zoom, cx, cy, pixelScale, crop,
+ * cropStats); window.reuseViewer has imageToClient / clientToImage (panel i's canvas <-> image pixels) and data(id, view).
  * MIT licence, part of reuse_torch.
  */
 (function () {
@@ -159,12 +160,18 @@
     return {x: S.cx + (p.x - c.width / 2) / s, y: S.cy + (p.y - c.height / 2) / s};
   }
   function resetView() { S.zoom = 1; S.cx = W / 2; S.cy = H / 2; }
-  /** Client (CSS, viewport) coordinates of the centre of image pixel (x, y) in panel i's canvas. */
+  /** Client (CSS, viewport) and canvas coordinates of image point (x, y) (pixel k spans [k, k + 1)) in panel i. */
   function imageToClient(i, x, y) {
     var c = figs[i].canvas, r = c.getBoundingClientRect(), s = pixelScale(c);
-    var px = c.width / 2 + (x + 0.5 - S.cx) * s, py = c.height / 2 + (y + 0.5 - S.cy) * s;
+    var px = c.width / 2 + (x - S.cx) * s, py = c.height / 2 + (y - S.cy) * s;
     return {x: r.left + px * r.width / c.width, y: r.top + py * r.height / c.height,
             canvasX: Math.floor(px), canvasY: Math.floor(py)};
+  }
+
+  /** Image coordinates (continuous) under client point (x, y) of panel i's canvas. */
+  function clientToImage(i, x, y) {
+    var c = figs[i].canvas, r = c.getBoundingClientRect();
+    return toImage(c, {x: (x - r.left) * c.width / r.width, y: (y - r.top) * c.height / r.height});
   }
 
   // ------------------------------------------------------------------ drawing
@@ -196,8 +203,8 @@
   }
   function drawAll() {
     for (var i = 0; i < NP; i++) if (!figs[i].fig.hidden) drawPanel(i);
-    el.zoomOut.textContent = "zoom " + fmt(S.zoom, 3) + "x (" + fmt(pixelScale(figs[S.mode === "single" ? S.active : 0].canvas) /
-      (window.devicePixelRatio || 1), 3) + " screen px per pixel)";
+    S.pixelScale = pixelScale(figs[S.mode === "single" ? S.active : 0].canvas) / (window.devicePixelRatio || 1);
+    el.zoomOut.textContent = "zoom " + fmt(S.zoom, 3) + "x (" + fmt(S.pixelScale, 3) + " screen px per pixel)";
     app.dataset.view = S.view; app.dataset.mode = S.mode; app.dataset.active = String(S.active);
     app.dataset.exposure = String(S.exposure);
   }
@@ -208,7 +215,7 @@
     if (S.mode === "single") {
       cw = Math.min(avail - gap, 1100);
     } else {
-      var per = Math.max(1, Math.min(NP, Math.floor((avail + 12) / (300 + gap))));
+      var per = Math.max(1, Math.min(NP, Math.floor((avail + 12) / (240 + gap))));
       cw = Math.min(420, Math.floor((avail + 12) / per) - gap);
     }
     var ch = Math.round(cw * H / W);
@@ -341,7 +348,8 @@
         h("dt", {text: "RMSE"}), h("dd", {text: p.role === "reference" ? "(reference)" : fmt(st.rmse, 5)}),
         h("dt", {text: "relMSE"}), h("dd", {text: p.role === "reference" ? "(reference)" : fmt(st.relmse, 5)})]);
       if (st.map) { dl.appendChild(h("dt", {text: viewByKey[st.map].title})); dl.appendChild(h("dd", {text: fmt(st.mapMean, 5)})); }
-      box.appendChild(h("figure", {"data-panel": p.id}, [h("div", {"class": "ptitle", text: p.label}), cv, dl]));
+      box.appendChild(h("figure", {"data-panel": p.id}, [h("div", {"class": "ptitle", title: p.label + " " + p.sublabel},
+        [p.label, p.sublabel ? h("span", {"class": "sub", text: p.sublabel}) : null]), cv, dl]));
     });
   }
 
@@ -582,7 +590,7 @@
       app.dataset.state = "ready";
     }).catch(function (e) { fail(e && e.message ? e.message : String(e)); });
   }
-  window.reuseViewer = {state: S, imageToClient: imageToClient, data: function (id, key) { return data[id] && data[id][key]; },
+  window.reuseViewer = {state: S, imageToClient: imageToClient, clientToImage: clientToImage, data: function (id, key) { return data[id] && data[id][key]; },
                         setView: setView, setExposure: setExposure, selectPanel: selectPanel};
   try { start(); } catch (e) { fail(e && e.message ? e.message : String(e)); }
 })();
