@@ -28,8 +28,7 @@ import numpy as np
 from ..errors import InputError
 from ..report_page import Column, Page, Panel, metric_conventions, write_page
 from ..report_page.maps import STAT_LAYERS, abs_map, channel_mean, relmse_map
-from ..report_page.model import better_of
-from .report import metric_title
+from ..report_page.model import better_of, metric_title
 
 DEFAULT_METRICS = ("rmse", "relmse", "ssim", "flip")
 SSIM_MIN_SIZE = 11  # the SSIM window

@@ -27,8 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..report_page import Column, Page, Panel, format_stat, metric_conventions, write_page
 from ..report_page.maps import STAT_LAYERS, abs_map, channel_mean, relmse_map
-from ..report_page.model import better_of
-from .report import metric_title
+from ..report_page.model import better_of, metric_title
 
 #: CSV columns that are neither parameters nor numbers
 _TEXT_COLUMNS = ("experiment", "scene", "method", "sampler", "seed")

@@ -36,21 +36,14 @@ from typing import Any
 
 import numpy as np
 
+from ..report_page.model import METRIC_TITLES, metric_title  # noqa: F401  (the tables' and the page's titles)
 from .config import Experiment, Point
 from .records import load_record, load_reference
 from .runs import RunSpec, expand_runs, reference_id, run_paths
 
 #: layers averaged over seeds into the per-point images (besides the image and its variance)
 MEAN_LAYERS = ("heuristic", "allocation", "score", "support", "predicted_variance", "V", "C")
-METRIC_TITLES = {"rmse": "RMSE", "relmse": "relMSE", "mse": "MSE", "ssim": "SSIM", "psnr": "PSNR (dB)",
-                 "flip": "HDR-FLIP"}
 MAX_VARIANCE_PANELS = 24
-
-
-def metric_title(m: str) -> str:
-    """``rmse_indirect`` -> ``RMSE (indirect)``."""
-    base, _, layer = m.partition("_")
-    return METRIC_TITLES.get(base, base) + (f" ({layer})" if layer else "")
 
 
 @dataclass

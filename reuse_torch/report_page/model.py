@@ -23,6 +23,8 @@ from .codec import encode_float32
 from .maps import VIEWS, colormap_table, shared_scale
 
 SCHEMA = 1
+METRIC_TITLES = {"rmse": "RMSE", "relmse": "relMSE", "mse": "MSE", "ssim": "SSIM", "psnr": "PSNR (dB)",
+                 "flip": "HDR-FLIP"}
 #: metrics (by base name, before any ``_indirect``) where a larger value is better; the others: smaller
 HIGHER_IS_BETTER = ("ssim", "psnr")
 
@@ -69,6 +71,12 @@ class Page:
     plots: list[dict] = field(default_factory=list)  # {"title", "path"}
     provenance: list[dict] = field(default_factory=list)  # {"title", "items": [[key, value]]} or {"title", "text"}
     conventions: list[str] = field(default_factory=list)
+
+
+def metric_title(m: str) -> str:
+    """``rmse_indirect`` -> ``RMSE (indirect)`` (the tables', the plots' and the page's column titles)."""
+    base, _, layer = m.partition("_")
+    return METRIC_TITLES.get(base, base) + (f" ({layer})" if layer else "")
 
 
 def better_of(metric: str) -> str:
