@@ -70,11 +70,13 @@ def test_relmse_map_over_seeds_averages_the_runs_relmse():
 
 def test_shared_scales():
     log = VIEWS["relmse"]
-    a, b = np.array([[0.0, 1e-9], [1e-3, 1.0]]), np.full((2, 2), 10.0)
+    # 0, 1e-9 and 1 .. 1000 over two panels: the top is the 99.5th percentile of the positive values (an outlier
+    # of 1000 does not set it), the bottom four decades below it (1e-9 is further down)
+    a, b = np.array([[0.0, 1e-9]]), np.arange(1.0, 1001.0).reshape(20, 50)
     s = shared_scale(log, [a, b])
-    positive = np.array([1e-9, 1e-3, 1.0, 10, 10, 10, 10])
-    assert s["scale"] == "log" and s["vmax"] == pytest.approx(np.percentile(positive, 99.5))
-    assert s["vmin"] == pytest.approx(s["vmax"] / 1e4)  # 1e-9 is below the 4-decade floor
+    want = np.percentile(np.concatenate([[1e-9], np.arange(1.0, 1001.0)]), 99.5)
+    assert s["scale"] == "log" and s["vmax"] == pytest.approx(want, rel=1e-15) and 990 < want < 1000
+    assert s["vmin"] == pytest.approx(want / 1e4, rel=1e-15)
     assert shared_scale(VIEWS["allocation"], [np.array([[1.0, 28.0]]), np.array([[4.0, 4.0]])]) == \
         {"scale": "linear", "vmin": 0.0, "vmax": 28.0}
     assert shared_scale(log, [np.array([[-1.0, 2.0]])]) == {"scale": "linear", "vmin": -1.0, "vmax": 2.0}
