@@ -192,6 +192,33 @@ def test_experiment_page_files_and_provenance(tiny_quick):
     assert all((exp_dir / s).is_file() for s in scripts) and "http" not in html.replace("https://", "")
 
 
+def test_experiment_page_without_reference_and_with_a_failed_point(tiny_quick, tmp_path):
+    """No reference (it failed): no reference panel and no error views. A point whose runs all failed: no
+    panel, its row says 0/2 seeds with no numbers, and it is never the best."""
+    import shutil
+
+    out, exp_dir = tiny_quick
+    d = tmp_path / exp_dir.name
+    shutil.copytree(exp_dir, d)
+    rows = read_csv(d / "results.csv")
+    failed = rows[0]["point_id"]
+    for r in rows:
+        if r["point_id"] == failed:
+            r.update(status="failed", rmse="", relmse="", samples_spent="", time_s="", error="boom")
+    with open(d / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    page = experiment_page(d)  # the reference file (../cache/reference/...) does not exist beside the copy
+    assert [p.role for p in page.panels] == ["point"] * 3
+    assert all(set(p.views) & {"relmse", "abs"} == set() for p in page.panels)
+    assert "no reference" in page.subtitle
+    doc = page_document(page)
+    row = next(r for r in doc["table"]["rows"] if r["point_id"]["text"] == failed)
+    assert row["seeds"]["text"] == "0/2" and row["rmse"] == {"text": "–", "value": None, "se": None, "n": 0}
+    assert doc["table"]["rows"].index(row) not in doc["table"]["best"]["rmse"]
+
+
 # --------------------------------------------------------------------------- compare
 @pytest.fixture
 def exrs(tmp_path):

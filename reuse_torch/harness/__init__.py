@@ -13,7 +13,9 @@ complete example), :mod:`.runs` (runs and their stable ids), :mod:`.tasks`
 (the plain-data work units and the pure task function), :mod:`.records` (run
 records, the reference cache, metrics), :mod:`.executors` (local process pool,
 Dask, serial), :mod:`.runner` (running an experiment, resumable),
-:mod:`.report` (CSV, Markdown, images over seeds, plots, report.json).
+:mod:`.report` (CSV, Markdown, images over seeds, plots, report.json),
+:mod:`.page` (the interactive index.html of a results folder), :mod:`.compare`
+(the same page and metrics for any EXRs against a reference).
 """
 
 from __future__ import annotations
