@@ -256,7 +256,9 @@
     return out;
   }
   function drawColorbar() {
-    var spec = viewByKey[S.view], box = el.colorbar;
+    var spec = viewByKey[S.view], box = el.colorbar, key = S.view + "|" + (spec.kind === "rgb" ? S.exposure : "");
+    if (box.dataset.key === key) return;  // zoom and pan leave it as it is
+    box.dataset.key = key;
     box.innerHTML = "";
     if (spec.kind === "rgb") {
       box.appendChild(h("div", {"class": "desc", text: spec.title + ": " + spec.description + ". Linear radiance x 2^EV (EV " +
