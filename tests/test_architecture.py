@@ -46,8 +46,11 @@ def imports(path: Path) -> set[str]:
             else:
                 mod = node.module or ""
             if mod.startswith("reuse_torch"):
-                # "from .x import y" may import the submodule y
-                out |= {f"{mod}.{a.name}" for a in node.names} | {mod}
+                # "from .x import y" imports x, or only the submodule x.y when y is one
+                subs = {f"{mod}.{a.name}" for a in node.names}
+                known = {m for m in subs if (PKG.parent / m.replace(".", "/")).with_suffix(".py").exists()
+                         or (PKG.parent / m.replace(".", "/") / "__init__.py").exists()}
+                out |= known if known == subs else subs | {mod}
     return out
 
 

@@ -1,12 +1,10 @@
-"""The two-stage adaptive scheme for ILFR (README, Method M5; the seed paper's section 3.4).
+"""Two-stage adaptive ILFR: the method ``adaptive`` (README, Method M5; the seed paper's section 3.4).
 
-Stage 1 (heuristic computation): M_1 indirect samples per pixel, a cheap
-reconstruction at N_1 rays; a sampler maps the result (:class:`Stage1`) to
-per-pixel scores. Stage 2 (final rendering): a budget M_2 = Mbar_2 x P of new
-samples (P: the pixels that see a non-black surface, the only ones that need
-indirect light) is allocated by score (:func:`allocate`), traced, pooled with the
-stage-1 samples or not (the paper's fair comparisons need both), radii are
-recomputed on the final set, and the image is reconstructed at N_2.
+The scheme is :mod:`.two_stage`'s; this module is ILFR's side of it
+(:class:`IlfrBackend`): stage-1 samples are pass-1 disks, the heuristic pass
+is a reconstruction at N_1 rays (the reuse matrices H_p is computed from), a
+sampler sees the :class:`Stage1` view :func:`build_stage1` makes, and the
+final image rebuilds the disks on the pooled samples and reconstructs at N_2.
 
 Only what the sampler needs is computed: a sampler that needs nothing
 (``uniform``) skips the stage-1 reconstruction; reuse matrices, per-sample
@@ -19,27 +17,29 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 import torch
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from .. import rng
 from ..errors import InputError
 from ..film import Render, image_layers, pixel_sum
 from ..params import Count, NonNegative, Parameters, Rate
 from ..progress import NO_PROGRESS, Progress, as_progress
 from ..reuse.disks import Disks
 from ..reuse.samples import IndirectSamples
-from ..samplers import Sampler, SamplerChoice, Stage1, allocate, get_sampler, pixel_moments, requirements
+from ..samplers import Sampler, SamplerChoice, Stage1, get_sampler, pixel_moments, requirements
 from ..scene.scene import Scene
 from ..tracer import Tracer
+from . import two_stage
 from .base import Method, register_method
 from .ilfr import (
     ilfr_memory, ilfr_summary_lines, indirect_mask, reconstruct, recursive_filter, sample_indirect, sample_variance,
 )
+from .two_stage import Stage1Result
+
 
 class AdaptiveParams(Parameters):
     """Parameters of two-stage adaptive ILFR (README, Method M5; the seed paper's section 3.4)."""
@@ -78,20 +78,9 @@ class AdaptiveParams(Parameters):
 
 
 #: Stage1 fields that need the stage-1 reconstruction pass (N_1 rays per pixel)
-RECONSTRUCTION_FIELDS = {"matrices", "heuristic"}
+RECONSTRUCTION_FIELDS = frozenset({"matrices", "heuristic"})
 #: Stage1 fields that need two sub-paths per sample (per-sample variance)
-VARIANCE_FIELDS = {"psi_var"}
-
-
-@dataclass
-class Stage1Result:
-    """Stage-1 samples and the :class:`Stage1` view samplers score, plus timings."""
-
-    samples: IndirectSamples
-    stage1: Stage1
-    counts: np.ndarray  # [P] samples per pixel
-    mask: np.ndarray  # [P] pixels that need indirect light
-    time_s: dict = field(default_factory=dict)
+VARIANCE_FIELDS = frozenset({"psi_var"})
 
 
 def ray_moments(pixel: np.ndarray, value: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,7 +101,7 @@ def ray_moments(pixel: np.ndarray, value: np.ndarray, rays: np.ndarray) -> tuple
 
 def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs: set[str], rec=None,
                  oracle_variance: np.ndarray | None = None) -> Stage1:
-    """The :class:`Stage1` view of stage-1 samples: only the fields in ``needs`` (cheap ones always)."""
+    """The :class:`Stage1` view of ILFR stage-1 samples: only the fields in ``needs`` (cheap ones always)."""
     cam = scene.camera
     P = cam.num_pixels
     s = samples
@@ -157,36 +146,37 @@ def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fractio
     return {"z_min": zmin, "z_max": zmax, "footprint": footprint}
 
 
-def run_stage1(
-    scene: Scene,
-    tracer: Tracer,
-    needs: set[str],
-    seed: int,
-    m1: int = AdaptiveParams.default("m1"),
-    n1: int = AdaptiveParams.default("n1"),
-    oracle_variance: np.ndarray | None = None,
-    progress: Progress = NO_PROGRESS,
-) -> Stage1Result:
-    """Stage 1: M_1 samples per pixel (that needs indirect light) and, if needed, a reconstruction at N_1."""
-    if "oracle_variance" in needs and oracle_variance is None:
-        raise InputError(None, "sampler", "the oracle sampler needs a measured per-pixel variance map "
-                         "(oracle_variance, e.g. from a many-seed run); none was given")
-    t0 = time.perf_counter()
-    mask = indirect_mask(scene, tracer)
-    counts = np.where(mask, m1, 0).astype(np.int64)
-    progress.stage("stage 1")
-    samples = sample_indirect(scene, tracer, counts, seed, rng.PASS_INDIRECT,
-                              psi_variance=bool(needs & VARIANCE_FIELDS), progress=progress)
-    t1 = time.perf_counter()
-    rec = None
-    if needs & RECONSTRUCTION_FIELDS:
-        progress.stage("heuristic")
-        disks = Disks.build(samples, scene.epsilon)
-        rec = reconstruct(scene, tracer, disks, n1, seed, keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC,
-                          progress=progress)
-    st = build_stage1(scene, samples, mask, set(needs), rec, oracle_variance)
-    t2 = time.perf_counter()
-    return Stage1Result(samples, st, counts, mask, {"stage1_sampling_s": t1 - t0, "stage1_heuristic_s": t2 - t1})
+@dataclass(frozen=True)
+class IlfrBackend:
+    """ILFR as a :class:`~reuse_torch.integrators.two_stage.ReuseBackend`: disks from pass-1 samples.
+
+    The heuristic pass is a reconstruction at ``n1`` rays per pixel on the
+    stage-1 disks (reuse matrices kept when a sampler reads them).
+    """
+
+    n1: int = 16
+    heuristic_fields: frozenset = RECONSTRUCTION_FIELDS
+    variance_fields: frozenset = VARIANCE_FIELDS
+
+    def mask(self, scene: Scene, tracer: Tracer) -> np.ndarray:
+        return indirect_mask(scene, tracer)
+
+    def trace(self, scene, tracer, counts, seed, tag, variance, progress) -> IndirectSamples:
+        return sample_indirect(scene, tracer, counts, seed, tag, psi_variance=variance, progress=progress)
+
+    def heuristic_pass(self, scene, tracer, samples, seed, tag, needs, progress):
+        return reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), self.n1, seed,
+                           keep_matrices="matrices" in needs, tag=tag, progress=progress)
+
+    def stage1_view(self, scene, samples, mask, needs, heuristic, oracle_variance) -> Stage1:
+        return build_stage1(scene, samples, mask, needs, heuristic, oracle_variance)
+
+
+def run_stage1(scene: Scene, tracer: Tracer, needs: set[str], seed: int, m1: int = AdaptiveParams.default("m1"),
+               n1: int = AdaptiveParams.default("n1"), oracle_variance: np.ndarray | None = None,
+               progress: Progress = NO_PROGRESS) -> Stage1Result:
+    """ILFR stage 1: M_1 samples per pixel (that needs indirect light) and, if needed, a reconstruction at N_1."""
+    return two_stage.run_stage1(IlfrBackend(n1), scene, tracer, needs, seed, m1, oracle_variance, progress)
 
 
 def run_stage2(
@@ -198,41 +188,21 @@ def run_stage2(
     progress: Progress = NO_PROGRESS,
     **params,
 ) -> Render:
-    """Stage 2 for one sampler: allocate Mbar_2 x P samples by score (in ``rounds`` rounds,
-    rescoring between them), trace them, pool or discard stage 1, rebuild the disks, reconstruct at N_2.
+    """ILFR stage 2 for one sampler: spend Mbar_2 x P samples by score (:func:`two_stage.run_stage2`),
+    rebuild the disks on the final set, reconstruct at N_2.
 
     ``params``: the :class:`AdaptiveParams` fields of stage 2 (mbar2, n2, pool,
     rounds, n1 for rescoring, cap, floor, recursive_passes; m1 is stage 1's).
     Layers: image, direct, indirect, heuristic (final H_p), support, score
     (the first round's), allocation (indirect samples per pixel in the final
     set). Metadata: samples spent (stage 1 + stage 2, discarded ones
-    included), time per stage.
+    included), time per stage, the rounds' budgets and how much rescoring moved the scores.
     """
     sampler = get_sampler(sampler) if not isinstance(sampler, Sampler) else sampler
     p = AdaptiveParams.parse(params, what="method adaptive")
-    t0 = time.perf_counter()
-    mask = stage1.mask
-    budget_total = int(round(p.mbar2 * int(mask.sum())))
-    per_round = [budget_total // p.rounds + (1 if r < budget_total % p.rounds else 0) for r in range(p.rounds)]
-    st, round_scores = stage1.stage1, []
-    final = stage1.samples if p.pool else None
-    spent = stage1.samples.rays.sum()
-    progress.stage("stage 2")
-    for r, budget in enumerate(per_round):
-        scores = sampler(st)  # checks that stage 1 has what the sampler needs
-        round_scores.append(scores)
-        counts = allocate(scores, budget, cap=p.cap, floor=p.floor, mask=mask)
-        new = sample_indirect(scene, tracer, counts, seed, rng.PASS_STAGE2 + 16 * r,
-                              psi_variance=stage1.samples.psi_var is not None, progress=progress)
-        spent += new.rays.sum()
-        final = new if final is None else final.pooled(new)
-        if r + 1 < p.rounds:  # rescore on everything traced so far
-            needs = requirements([sampler])
-            rec = None
-            if needs & RECONSTRUCTION_FIELDS:
-                rec = reconstruct(scene, tracer, Disks.build(final, scene.epsilon), p.n1, seed,
-                                  keep_matrices="matrices" in needs, tag=rng.PASS_HEURISTIC + 16 * (r + 1))
-            st = build_stage1(scene, final, mask, needs, rec, stage1.stage1.oracle_variance)
+    s2 = two_stage.run_stage2(IlfrBackend(p.n1), scene, tracer, stage1, sampler, seed, mbar2=p.mbar2, pool=p.pool,
+                              rounds=p.rounds, cap=p.cap, floor=p.floor, progress=progress)
+    final = s2.final
     t1 = time.perf_counter()
     progress.stage("radii")
     disks = Disks.build(final, scene.epsilon)
@@ -245,29 +215,20 @@ def run_stage2(
     layers = image_layers(
         cam, image=rec.direct + rec.terms.indirect, direct=rec.direct, indirect=rec.terms.indirect,
         heuristic=rec.terms.heuristic, support=rec.supported_fraction(p.n2),
-        score=np.nan_to_num(round_scores[0], nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
+        score=np.nan_to_num(s2.round_scores[0], nan=0.0, posinf=0.0, neginf=0.0), allocation=final.rays,
     )
     meta = {
         "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": p.n2,
-        "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "round_budgets": per_round,
-        "round_score_change": [score_change(a, b) for a, b in zip(round_scores, round_scores[1:])],
-        "width": cam.width, "height": cam.height,
-        "samples_spent": int(spent), "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
+        "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "round_budgets": s2.round_budgets,
+        "round_score_change": s2.score_changes, "width": cam.width, "height": cam.height,
+        "samples_spent": s2.spent, "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
         "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
         "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
-        **stage1.time_s, "stage2_sampling_s": t1 - t0, "final_render_s": t2 - t1,
-        "time_s": sum(stage1.time_s.values()) + (t2 - t0), "nonfinite_samples": final.nonfinite + rec.nonfinite,
+        **stage1.time_s, "stage2_sampling_s": s2.time_s, "final_render_s": t2 - t1,
+        "time_s": sum(stage1.time_s.values()) + s2.time_s + (t2 - t1),
+        "nonfinite_samples": final.nonfinite + rec.nonfinite,
     }
     return Render(layers, meta)
-
-
-def score_change(a: np.ndarray, b: np.ndarray) -> float:
-    """How much a rescoring changed the scores: sum |a' - b'| / 2 of the two scores normalised to sum 1 (0..1)."""
-    a, b = (np.nan_to_num(np.maximum(x, 0.0), nan=0.0, posinf=0.0) for x in (a, b))
-    sa, sb = a.sum(), b.sum()
-    if sa <= 0 or sb <= 0:
-        return 0.0 if sa == sb else 1.0
-    return float(np.abs(a / sa - b / sb).sum() / 2)
 
 
 def _stage2_options(p: AdaptiveParams) -> dict:
