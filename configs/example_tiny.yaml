@@ -7,7 +7,7 @@ scene: cornell_box
 resolution: [32, 32]
 seeds: 3
 reference: {method: path, spp: 256, seed: 1000}
-metrics: [rmse, relmse]
+metrics: [rmse_indirect, relmse_indirect, rmse, relmse]   # the indirect layer is what the methods differ in
 executor: {type: local, workers: 2}
 runs:
   - method: ilfr

@@ -8,7 +8,7 @@ scene: cornell_box
 resolution: [128, 128]
 seeds: 32                       # the paper used 256 independent renders
 reference: {method: path, spp: 4096, seed: 1000}
-metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
+metrics: [rmse_indirect, relmse_indirect, rmse, relmse]
 runs:
   - method: ilfr
     sweep: zip

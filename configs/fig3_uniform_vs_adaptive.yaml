@@ -7,7 +7,7 @@ scene: cornell_box
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
-metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
+metrics: [rmse_indirect, relmse_indirect, rmse, relmse]
 runs:
   - method: ilfr
     mp: [1, 4, 5]

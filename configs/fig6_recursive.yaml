@@ -6,7 +6,7 @@ scene: staircase
 resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
-metrics: [rmse, relmse, rmse_indirect, relmse_indirect]
+metrics: [rmse_indirect, relmse_indirect, rmse, relmse]
 runs:
   - method: ilfr
     mp: 8

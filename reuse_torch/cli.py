@@ -133,7 +133,9 @@ def build_parser(method=None) -> argparse.ArgumentParser:
     x.add_argument("config", help="experiment config (YAML), e.g. configs/example_tiny.yaml")
     x.add_argument("--quick", action="store_true",
                    help="apply the config's quick: section (fewer seeds, lower resolution, ...); writes <name>_quick/")
-    x.add_argument("--out", default="results", help="results root: <out>/<name>/ and <out>/cache/ (default: results)")
+    x.add_argument("--out", default="results/local",
+                   help="results root: <out>/<name>/ and <out>/cache/ (default: results/local, kept out of git; "
+                        "the committed results were made with --out results)")
     x.add_argument("--executor", choices=("local", "dask", "serial"), default=None,
                    help="override the config's executor type (local process pool, Dask, or serial in-process)")
     x.add_argument("--workers", type=_int, default=None, help="override the executor's number of workers")

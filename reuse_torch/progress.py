@@ -59,16 +59,20 @@ class Progress:
         if self._bar is not None:
             self._bar.update(float(work) * self._weights.get(self._current, 1.0))
 
-    def close(self) -> None:
+    def close(self, finished: bool = True) -> None:
+        """End the bar; a finished job shows 100 % (the plan's work estimates are approximate)."""
         if self._bar is not None:
+            if finished:
+                self._bar.n = self._bar.total
+                self._bar.refresh()
             self._bar.close()
             self._bar = None
 
     def __enter__(self) -> "Progress":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(finished=exc_type is None)
 
 
 #: the silent progress object (every call is a no-op; it holds no state)

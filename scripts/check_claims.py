@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -115,17 +116,21 @@ CLAIMS = {
 }
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default="results")
     ap.add_argument("--suffix", default="_quick")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     lines = ["| experiment | claim | measured | outcome |", "|---|---|---|---|"]
+    missing = []
     for name, (claim, check) in CLAIMS.items():
         exp_dir = Path(args.root) / f"{name}{args.suffix}"
-        if not (exp_dir / "results.csv").exists():
-            lines.append(f"| {name}{args.suffix} | {claim} | not run | - |")
+        if not (exp_dir / "results.csv").exists() or not any((exp_dir / "images").glob("*.exr")):
+            # the per-point EXRs (mean and variance over seeds) are not committed: the experiment must run here
+            quick = " --quick" if args.suffix == "_quick" else ""
+            missing.append(f"reuse-torch run configs/{name}.yaml{quick} --out {args.root}")
+            lines.append(f"| {name}{args.suffix} | {claim} | not run here | - |")
             continue
         try:
             measured, outcome = check(points(exp_dir))
@@ -136,7 +141,12 @@ def main() -> None:
     print(text)
     if args.out:
         atomic_write_text(args.out, text)
+    if missing:
+        print("check_claims: these experiments have no per-point images here (their EXRs are not committed); "
+              "run them first:\n  " + "\n  ".join(missing), file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -481,7 +481,7 @@ def test_config_docstring_example_is_a_valid_config(tmp_path):
 
 def test_sweeps_defaults_and_quick():
     exp = load_config(TINY)
-    assert exp.executor.type == "local" and exp.metrics == ("rmse", "relmse")
+    assert exp.executor.type == "local" and exp.metrics == ("rmse_indirect", "relmse_indirect", "rmse", "relmse")
     assert [(p.method, p.params.get("mp"), p.sampler and p.sampler.name) for p in exp.points] == [
         ("ilfr", 1, None), ("ilfr", 4, None), ("adaptive", None, "uniform"), ("adaptive", None, "covariance")]
     assert exp.points[2].params["rounds"] == 1 and exp.points[2].params["pool"] is True

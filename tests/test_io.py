@@ -221,10 +221,30 @@ def test_save_image(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == names
     got, meta = read_exr(tmp_path / "cbox_1.5.exr")
     assert meta == {"spp": 4} and set(got) == set(layers)
-    assert skimage.io.imread(tmp_path / "cbox_1.5.variance.png").shape == (5, 7, 3)
+    # a false-colour preview carries its scale: the map magnified to >= 256 px wide (here 7 -> 37 x), a bar below
+    var_png = skimage.io.imread(tmp_path / "cbox_1.5.variance.png")
+    k = -(-256 // 7)
+    assert var_png.shape == (5 * k + 56, 7 * k, 3)
+    raw = tmp_path / "raw.png"
+    vmax = write_false_color_png(raw, layers["variance"])
+    np.testing.assert_array_equal(var_png[: 5 * k : k, :: k], skimage.io.imread(raw))  # the map itself, unchanged
+    assert vmax > 0 and len({tuple(c) for c in var_png[5 * k:].reshape(-1, 3)}) > 20  # the bar: colours and text
     np.testing.assert_array_equal(skimage.io.imread(tmp_path / "cbox_1.5.png"), tonemap_srgb(layers["rgb"]))
 
     bad = {"rgb": np.full((2, 2, 3), math.nan)}
     with pytest.raises(ValueError):
         save_image(tmp_path / "bad", bad)
     assert not any(p.name.startswith("bad") or p.name.startswith(".bad") for p in tmp_path.iterdir())
+
+
+def test_exr_metadata_is_typed_for_other_readers(tmp_path):
+    """Strings and 32-bit integers are native EXR attributes (tev, exrheader show them as they are)."""
+    import OpenEXR
+
+    p = tmp_path / "t.exr"
+    write_exr(p, {"rgb": np.ones((2, 2, 3))}, {"method": "mis", "spp": 64, "time_s": 1.5, "big": 2**40})
+    with OpenEXR.File(str(p)) as f:
+        h = dict(f.header())
+    assert h["reuse:method"] == "mis" and h["reuse:spp"] == 64 and type(h["reuse:spp"]) is int
+    assert h["reuse-json:time_s"] == "1.5" and h["reuse-json:big"] == str(2**40)
+    assert not any(isinstance(v, str) and v.startswith('"') for v in h.values())

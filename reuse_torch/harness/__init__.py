@@ -5,8 +5,8 @@
     from reuse_torch.harness import load_config, run_experiment, write_report
 
     exp = load_config("configs/example_tiny.yaml")      # validated before anything renders
-    summary = run_experiment(exp, "results")             # skips finished runs, records failures
-    files = write_report(exp, "results")                 # results/<name>/results.csv, .md, images/, plots/
+    summary = run_experiment(exp, "results/local")       # skips finished runs, records failures
+    files = write_report(exp, "results/local")           # results/local/<name>/: results.csv, .md, images/, plots/
 
 Modules, one concept each: :mod:`.config` (the YAML schema, documented with a
 complete example), :mod:`.runs` (runs and their stable ids), :mod:`.tasks`

@@ -21,8 +21,9 @@ needs no entry here. A complete, commented example::
       method: path                 #   the path tracer (the only unbiased reference)
       seed: 1000                   #   default 1000; must not be one of the run seeds
       spp: 1024                    #   default 1024; also max_depth, rr_depth, estimator (path defaults)
-    metrics: [rmse, relmse]        # optional, default [rmse, relmse]; also mse, ssim, psnr, flip, and each
-                                   #   with _indirect (rmse_indirect, ...: on the indirect layer alone)
+    metrics: [rmse_indirect, rmse] # optional, default [rmse_indirect, relmse_indirect, rmse, relmse]: each of
+                                   #   rmse, relmse, mse, ssim, psnr, flip on the image, or with _indirect on the
+                                   #   indirect layer alone (what reuse methods differ in); plots show the first
     executor:                      # optional, default {type: local, workers: <cores>}
       type: local                  #   local: a process pool, one torch thread per worker
       workers: 2                   #   dask: distributed; serial: in this process (debugging)
@@ -83,7 +84,8 @@ QUICK_TOP_KEYS = ("seeds", "resolution", "reference", "executor", "metrics")
 #: image metrics by name (:data:`reuse_torch.metrics.IMAGE_METRICS`); ``<name>_indirect`` compares the indirect layers
 METRIC_BASES = ("rmse", "relmse", "mse", "ssim", "psnr", "flip")
 METRIC_NAMES = tuple(f"{m}{s}" for s in ("", "_indirect") for m in METRIC_BASES)
-DEFAULT_METRICS = ("rmse", "relmse")
+#: the default: errors of the indirect layer (what reuse methods differ in) first, the full image beside them
+DEFAULT_METRICS = ("rmse_indirect", "relmse_indirect", "rmse", "relmse")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
 

@@ -30,20 +30,22 @@ def samples_spent(p: Point, metadata: dict, exp: Experiment) -> int | None:
     return get_method(p.method).samples_spent(p.model, metadata, exp.resolution[0] * exp.resolution[1])
 
 
-def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict[str, float]:
+def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict[str, float | None]:
     """``{name: metric(run layer, reference layer)}`` in float64 (full precision).
 
-    ``rmse`` compares the ``image`` layers; ``rmse_indirect`` (likewise
-    ``relmse_indirect``, ``mse_indirect``) the ``indirect`` layers, the part
-    the reuse methods reconstruct (direct light is estimated apart and not reused).
+    ``rmse`` compares the ``image`` layers; ``rmse_indirect`` (likewise every
+    metric with ``_indirect``) the ``indirect`` layers, the part the reuse
+    methods reconstruct (direct light is estimated apart and not reused). A
+    metric of a layer the run does not have (a plugin method without an
+    indirect layer) is None: not applicable, not a failure.
     """
     from ..metrics import IMAGE_METRICS as fns
 
-    out = {}
+    out: dict[str, float | None] = {}
     for n in names:
         fn, _, part = n.partition("_")
         layer = part or "image"
-        out[n] = float(fns[fn](layers[layer], reference[layer]))
+        out[n] = float(fns[fn](layers[layer], reference[layer])) if layer in layers and layer in reference else None
     return out
 
 

@@ -259,33 +259,41 @@ def _curve_label(p: Point) -> str:
     return f"{p.method}: {p.sampler.label}" if p.sampler else p.method
 
 
-def plot_error(exp: Experiment, stats: list[PointStats], x: str, metric: str, path: Path) -> Path:
-    """``metric`` against ``x`` (time_s or samples_spent), one curve per method/sampler, standard-error bars."""
-    fig = _figure(6.0, 4.2)
-    ax = fig.add_subplot(1, 1, 1)
-    curves: dict[str, list[PointStats]] = {}
-    for ps in stats:
-        if ps.n_ok and math.isfinite(ps.stats[metric][0]) and math.isfinite(ps.stats[x][0]):
-            curves.setdefault(_curve_label(ps.point), []).append(ps)
-    xs_all = []
-    for label, pts in curves.items():
-        pts = sorted(pts, key=lambda s: s.stats[x][0])
-        xv = np.array([s.stats[x][0] for s in pts])
-        yv = np.array([s.stats[metric][0] for s in pts])
-        xe = np.nan_to_num(np.array([s.stats[x][1] for s in pts]))
-        ye = np.nan_to_num(np.array([s.stats[metric][1] for s in pts]))
-        ax.errorbar(xv, yv, xerr=xe, yerr=ye, marker="o", capsize=3, label=label)
-        xs_all += list(xv)
+def plot_error(exp: Experiment, stats: list[PointStats], x: str, metrics: list[str], path: Path) -> Path:
+    """Each of ``metrics`` against ``x`` (time_s or samples_spent), one panel per metric side by side,
+    one curve per method/sampler, standard-error bars in both directions."""
+    fig = _figure(6.0 * len(metrics), 4.2)
     xname = {"time_s": "render time per run (s)", "samples_spent": "samples spent per run"}[x]
-    ax.set_xlabel(xname)
-    ax.set_ylabel(f"{metric_title(metric)} (mean ± s.e. over seeds)")
-    ax.set_title(f"{exp.name}: {metric_title(metric)} vs {xname.split(' per')[0]}")
-    if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
-        ax.set_xscale("log")
-    ax.grid(True, alpha=0.3)
-    if curves:
-        ax.legend(fontsize=8)
+    for i, metric in enumerate(metrics):
+        ax = fig.add_subplot(1, len(metrics), i + 1)
+        curves: dict[str, list[PointStats]] = {}
+        for ps in stats:
+            if ps.n_ok and math.isfinite(ps.stats[metric][0]) and math.isfinite(ps.stats[x][0]):
+                curves.setdefault(_curve_label(ps.point), []).append(ps)
+        xs_all = []
+        for label, pts in curves.items():
+            pts = sorted(pts, key=lambda s: s.stats[x][0])
+            xv = np.array([s.stats[x][0] for s in pts])
+            yv = np.array([s.stats[metric][0] for s in pts])
+            xe = np.nan_to_num(np.array([s.stats[x][1] for s in pts]))
+            ye = np.nan_to_num(np.array([s.stats[metric][1] for s in pts]))
+            ax.errorbar(xv, yv, xerr=xe, yerr=ye, marker="o", capsize=3, label=label)
+            xs_all += list(xv)
+        ax.set_xlabel(xname)
+        ax.set_ylabel(f"{metric_title(metric)} (mean ± s.e. over seeds)")
+        ax.set_title(f"{exp.name}: {metric_title(metric)} vs {xname.split(' per')[0]}", fontsize=9)
+        if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
+            ax.set_xscale("log")
+        ax.grid(True, alpha=0.3)
+        if curves:
+            ax.legend(fontsize=7)
     return _save_figure(fig, path)
+
+
+def plotted_metrics(exp: Experiment) -> list[str]:
+    """The config's first metric, and full-image RMSE beside it when that is asked for too."""
+    first = exp.metrics[0]
+    return [first] + (["rmse"] if first != "rmse" and "rmse" in exp.metrics else [])
 
 
 def plot_variance_maps(exp: Experiment, maps: list[tuple[str, np.ndarray]], path: Path) -> Path:
@@ -341,7 +349,7 @@ class ReportFiles:
     missing: int
 
 
-def write_report(exp: Experiment, out_root: str | os.PathLike = "results") -> ReportFiles:
+def write_report(exp: Experiment, out_root: str | os.PathLike = "results/local") -> ReportFiles:
     """Write the CSV, Markdown table, per-point images, plots and report.json of ``exp`` from its run records."""
     from ..io import atomic_write_json, atomic_write_text, save_image
     from ..metrics import RELMSE_FORMULA
@@ -367,10 +375,11 @@ def write_report(exp: Experiment, out_root: str | os.PathLike = "results") -> Re
         key = "indirect_variance" if "indirect_variance" in layers else "variance"
         if key in layers:
             var_maps.append((_point_title(exp, ps.point), layers[key]))
-    metric = "rmse" if "rmse" in exp.metrics else exp.metrics[0]
+    shown = plotted_metrics(exp)
+    metric = shown[0]
     plots = [
-        plot_error(exp, stats, "time_s", metric, exp_dir / "plots" / f"{metric}_vs_time.png"),
-        plot_error(exp, stats, "samples_spent", metric, exp_dir / "plots" / f"{metric}_vs_samples.png"),
+        plot_error(exp, stats, "time_s", shown, exp_dir / "plots" / f"{metric}_vs_time.png"),
+        plot_error(exp, stats, "samples_spent", shown, exp_dir / "plots" / f"{metric}_vs_samples.png"),
         plot_variance_maps(exp, var_maps, exp_dir / "plots" / "variance_maps.png"),
     ]
     n_ok = sum(ps.n_ok for ps in stats)

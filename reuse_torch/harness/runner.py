@@ -41,7 +41,7 @@ class RunSummary:
 
 def run_experiment(
     exp: Experiment,
-    out_root: str | os.PathLike = "results",
+    out_root: str | os.PathLike = "results/local",
     *,
     progress: bool = True,
     on_record: Callable[[dict], None] | None = None,

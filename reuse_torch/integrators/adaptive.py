@@ -220,7 +220,8 @@ def run_stage2(
     meta = {
         "method": "ilfr_adaptive", "sampler": sampler.name, "scene": scene.name, "seed": seed, "n2": p.n2,
         "mbar2": p.mbar2, "pool": p.pool, "rounds": p.rounds, "round_budgets": s2.round_budgets,
-        "round_score_change": s2.score_changes, "width": cam.width, "height": cam.height,
+        "round_score_change": s2.score_changes, "allocation_modal_share": s2.modal_share,
+        "allocation_modal_count": s2.modal_count, "width": cam.width, "height": cam.height,
         "samples_spent": s2.spent, "samples_used": int(final.rays.sum()), "indirect_samples": final.num_samples,
         "reconstruction_rays": rec.rays, "unsupported_rays": rec.unsupported_rays,
         "fallback_pixels": rec.fallback_pixels, "disk_hits_per_ray": rec.disk_hits / max(rec.rays, 1),
@@ -322,7 +323,16 @@ class Adaptive(Method):
         return f"{params.sampler.label}_m{params.m1}n{params.n1}_mbar{params.mbar2:g}_n{params.n2}"
 
     def summary_lines(self, render: Render) -> list[str]:
-        return ilfr_summary_lines(render.metadata)
+        return ilfr_summary_lines(render.metadata) + allocation_note(render.metadata)
+
+
+def allocation_note(metadata: dict, threshold: float = 0.9) -> list[str]:
+    """A warning line when the sampler's allocation was (nearly) uniform: its scores barely varied."""
+    share = metadata.get("allocation_modal_share", 0.0)
+    if share < threshold or metadata.get("sampler") == "uniform":
+        return []
+    return [f"note: the allocation is nearly uniform: {share:.1%} of the pixels got {metadata['allocation_modal_count']} "
+            f"stage-2 samples (sampler '{metadata.get('sampler')}' scored them alike)"]
 
 
 def render_adaptive(scene: Scene, sampler: str | dict = AdaptiveParams.default("sampler").spec, seed: int = 0, *,

@@ -92,6 +92,9 @@ class Stage2Samples:
     round_budgets: list[int]
     round_scores: list[np.ndarray]  # [P] per round; the first is stage 1's
     time_s: float = 0.0
+    #: share of the pixels in the budget that got the most common count in the first round (1.0: uniform)
+    modal_share: float = 0.0
+    modal_count: int = 0
 
     @property
     def score_changes(self) -> list[float]:
@@ -141,11 +144,15 @@ def run_stage2(backend: ReuseBackend, scene, tracer, stage1: Stage1Result, sampl
     final = stage1.samples if pool else None
     spent = int(stage1.samples.rays.sum())
     needs = requirements([sampler])
+    modal = (0.0, 0)
     progress.stage("stage 2")
     for r, budget in enumerate(budgets):
         scores = sampler(st)  # checks that the view has what the sampler needs
         scores_seen.append(scores)
         counts = allocate(scores, budget, cap=cap, floor=floor, mask=mask)
+        if r == 0 and mask.any():
+            hist = np.bincount(counts[mask])
+            modal = (float(hist.max() / mask.sum()), int(hist.argmax()))
         new = backend.trace(scene, tracer, counts, seed, STAGE2_TAG + 16 * r, _has_variance(stage1.samples), progress)
         spent += int(new.rays.sum())
         final = new if final is None else final.pooled(new)
@@ -156,7 +163,7 @@ def run_stage2(backend: ReuseBackend, scene, tracer, stage1: Stage1Result, sampl
                                                    progress)
             st = backend.stage1_view(scene, final, mask, needs, heuristic,
                                      oracle_variance if oracle_variance is not None else stage1.stage1.oracle_variance)
-    return Stage2Samples(final, spent, budgets, scores_seen, time.perf_counter() - t0)
+    return Stage2Samples(final, spent, budgets, scores_seen, time.perf_counter() - t0, *modal)
 
 
 def _has_variance(samples) -> bool:

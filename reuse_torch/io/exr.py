@@ -6,9 +6,13 @@ Introduction", section "Layers"; what Nuke/Blender/tev read): layer ``name`` wit
 as ``name.Y``. The main layer (``""`` or ``"rgb"``) is written as plain
 ``R``, ``G``, ``B`` (or ``Y``) and read back under the name ``"rgb"``.
 
-Metadata is stored as one string attribute per key, ``reuse:<key>``, holding
-the JSON encoding of the value, so int/float/str/bool (and lists/dicts of
-them) come back with the same types.
+Metadata is stored as one attribute per key, typed where EXR has the type:
+a string as a string attribute and an integer that fits EXR's 32-bit ``int``
+as an int attribute, both named ``reuse:<key>`` (what tev or ``exrheader``
+show as they are); every other value (floats, which EXR would round to
+32 bits, booleans, large integers, lists, mappings) as the JSON text of the
+value in a string attribute ``reuse-json:<key>``. Every value comes back with
+its type and, for floats, its exact float64 value.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ import torch
 from .atomic import atomic_path
 
 META_PREFIX = "reuse:"
+JSON_PREFIX = "reuse-json:"
+_INT32 = (-(2**31), 2**31 - 1)
 MAIN_LAYER = "rgb"
 _RGB = ("R", "G", "B")
 _RGBA = ("R", "G", "B", "A")
@@ -51,11 +57,20 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _attribute(key: str, value: Any) -> dict[str, Any]:
+    """One metadata entry as an EXR attribute: native str / int32, else JSON text (see the module docstring)."""
+    if isinstance(value, str):
+        return {META_PREFIX + key: value}
+    if isinstance(value, int) and not isinstance(value, bool) and _INT32[0] <= value <= _INT32[1]:
+        return {META_PREFIX + key: value}
+    return {JSON_PREFIX + key: json.dumps(value, allow_nan=False, sort_keys=True)}
+
+
 def _channel_names(layer: str, nchannels: int) -> tuple[str, ...]:
     base = ("Y",) if nchannels == 1 else _RGB
     if layer in ("", MAIN_LAYER):
         return base
-    if layer.endswith(".") or layer.startswith(META_PREFIX):
+    if layer.endswith(".") or layer.startswith((META_PREFIX, JSON_PREFIX)):
         raise ValueError(f"write_exr: invalid layer name {layer!r}")
     return tuple(f"{layer}.{c}" for c in base)
 
@@ -119,7 +134,7 @@ def write_exr(
         if not isinstance(key, str) or not key:
             raise ValueError(f"write_exr: metadata key {key!r} must be a non-empty str")
         try:
-            header[META_PREFIX + key] = json.dumps(_jsonable(value), allow_nan=False, sort_keys=True)
+            header.update(_attribute(key, _jsonable(value)))
         except (TypeError, ValueError) as e:
             raise ValueError(f"write_exr: metadata {key!r}={value!r} is not JSON-serialisable: {e}") from e
 
@@ -158,9 +173,10 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, 
             for c, plane in chans.items():
                 layers[c if layer == MAIN_LAYER else f"{layer}.{c}"] = plane
 
-    metadata = {
-        k[len(META_PREFIX):]: json.loads(v)
-        for k, v in header.items()
-        if k.startswith(META_PREFIX) and isinstance(v, str)
-    }
+    metadata = {}
+    for k, v in header.items():
+        if k.startswith(JSON_PREFIX) and isinstance(v, str):
+            metadata[k[len(JSON_PREFIX):]] = json.loads(v)
+        elif k.startswith(META_PREFIX) and isinstance(v, (str, int)):
+            metadata[k[len(META_PREFIX):]] = v
     return layers, metadata

@@ -75,13 +75,17 @@ def _colormap(t: np.ndarray) -> np.ndarray:
 
 
 def write_false_color_png(
-    path: str | os.PathLike, scalar_map: ArrayLike, vmax: float | None = None, vmin: float = 0.0
+    path: str | os.PathLike, scalar_map: ArrayLike, vmax: float | None = None, vmin: float = 0.0,
+    colorbar: bool = False, label: str = "",
 ) -> float:
     """Atomically write a false-colour PNG of ``scalar_map`` [H, W]; return the ``vmax`` used.
 
     ``t = clamp((v - vmin) / (vmax - vmin), 0, 1)`` through 'inferno' (perceptually
     uniform; grayscale without matplotlib). ``vmax`` defaults to the 99th percentile
     so a few outliers do not wash out the map. Raises ``ValueError`` on NaN/Inf.
+    With ``colorbar`` a labelled scale (``label``, vmin .. vmax) is drawn under
+    the map, and a map narrower than :data:`COLORBAR_MIN_WIDTH` is magnified
+    by an integer factor (nearest neighbour) so the scale's numbers fit.
     """
     a = _f64(scalar_map)
     if a.ndim == 3 and a.shape[2] == 1:
@@ -93,9 +97,41 @@ def write_false_color_png(
     span = vmax - vmin if vmax > vmin else 1.0
     rgb = _colormap(np.clip((a - vmin) / span, 0.0, 1.0))
     u8 = np.floor(rgb * 255.0 + 0.5).astype(np.uint8)
+    if colorbar:
+        k = max(1, -(-COLORBAR_MIN_WIDTH // u8.shape[1]))
+        u8 = np.repeat(np.repeat(u8, k, axis=0), k, axis=1)
+        u8 = np.concatenate([u8, _colorbar(u8.shape[1], vmin, vmin + span, label)], axis=0)
     with atomic_path(path) as tmp:
         skimage.io.imsave(tmp, u8, check_contrast=False)
     return vmax
+
+
+#: the narrowest false-colour preview with a colour bar (narrower maps are magnified)
+COLORBAR_MIN_WIDTH = 256
+COLORBAR_HEIGHT = 56
+
+
+def _colorbar(width: int, vmin: float, vmax: float, label: str) -> np.ndarray:
+    """[COLORBAR_HEIGHT, width, 3] uint8: the 'inferno' scale from vmin to vmax with its numbers and label."""
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    dpi = 100
+    fig = Figure(figsize=(width / dpi, COLORBAR_HEIGHT / dpi), dpi=dpi, facecolor="white")
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.08, 0.42, 0.84, 0.22))
+    bar = fig.colorbar(ScalarMappable(Normalize(vmin, vmax), colormaps["inferno"]), cax=ax, orientation="horizontal")
+    bar.ax.tick_params(labelsize=7, length=2, pad=1)
+    bar.ax.xaxis.get_offset_text().set_fontsize(7)
+    bar.ax.xaxis.get_offset_text().set_position((1.05, 0))
+    if label:
+        fig.text(0.02, 0.96, label, fontsize=7, va="top", ha="left")
+    canvas.draw()
+    img = np.asarray(canvas.buffer_rgba())[..., :3]
+    return np.ascontiguousarray(img[:COLORBAR_HEIGHT, :width])
 
 
 #: layers holding statistics rather than radiance: previewed in false colour
@@ -130,7 +166,8 @@ def save_image(
         if img.ndim == 3 and (img.shape[2] == 1 or name in false_color):
             img = img.mean(axis=2)
         if img.ndim == 2:
-            write_false_color_png(png, img)
+            rgb_mean = np.ndim(layers[name]) == 3 and np.shape(layers[name])[2] == 3
+            write_false_color_png(png, img, colorbar=True, label=f"{name} (mean of R, G, B)" if rgb_mean else name)
         else:
             write_png(png, img, exposure)
         out.append(png)

@@ -51,7 +51,11 @@ def cornell_box(width: int = 256, height: int = 256) -> Scene:
 
     Red left wall (x = 5.56), green right wall (x = 0), white floor, ceiling and
     back; a short and a tall white block; a 1.3 x 1.05 area light 5 mm under
-    the ceiling, facing down. The front is open, as in the original.
+    the ceiling, facing down. The front is open, as in the original. The camera
+    stands where the original's does, with a vertical field of view of 37.5
+    degrees instead of its 39.3, which shows the void around the open front as
+    a black frame: 37.5 degrees frames the box (the edge rays meet the walls
+    just inside the front opening).
     """
     s = 0.01
     walls = room((0.0, 0.0, 0.0), (556.0 * s, 548.8 * s, 559.2 * s))
@@ -66,7 +70,7 @@ def cornell_box(width: int = 256, height: int = 256) -> Scene:
         (box((368.5 * s, 165.0 * s, 351.25 * s), (165 * s, 330 * s, 167 * s), rot_y_deg=17.0), Material("tall_block", WHITE)),
         (ceiling_light(278.0 * s, 279.5 * s, 130.0 * s, 105.0 * s, 548.3 * s), Material("light", (0.0, 0.0, 0.0), LIGHT)),
     ]
-    cam = Camera((278.0 * s, 273.0 * s, -800.0 * s), (278.0 * s, 273.0 * s, 0.0), (0.0, 1.0, 0.0), 39.3, width, height)
+    cam = Camera((278.0 * s, 273.0 * s, -800.0 * s), (278.0 * s, 273.0 * s, 0.0), (0.0, 1.0, 0.0), 37.5, width, height)
     return Scene.from_meshes("cornell_box", meshes, cam)
 
 
