@@ -211,6 +211,11 @@ def _check_output(out: Path, stem: str) -> None:
     if not stem or "/" in stem or "\\" in stem or stem in (".", "..") or stem.startswith(".") or len(stem) > 200:
         raise InputError(None, "--name", f"expected a plain file name (no path separators, not starting with '.', "
                                          f"at most 200 characters), got {stem!r}")
+    _check_directory(out)
+
+
+def _check_directory(out: Path) -> None:
+    """``out`` is, or can be made, a writable directory (checked on its first existing ancestor)."""
     probe = out
     while not probe.exists():
         probe = probe.parent
@@ -235,7 +240,7 @@ def _set_threads(n: int | None) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from .integrators.base import Method
-    from .io import save_image
+    from .io import nonfinite_counts, save_image
     from .progress import Progress
     from .provenance import git_revision
     from .resources import check_memory
@@ -268,7 +273,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source,
                 wall_time_s=time.perf_counter() - t0)
     existed = Path(f"{out}.exr").exists()
-    written = save_image(out, render.layers, meta)
+    bad = nonfinite_counts(render.layers)
+    written = save_image(out, render.layers, meta, allow_nonfinite=bool(bad))  # never lose a finished render
     if not args.quiet:
         m = render.metadata
         print(f"{scene.name}: {method.name} {scene.camera.width}x{scene.camera.height} ({method.stem(params)}) in "
@@ -282,6 +288,11 @@ def cmd_render(args: argparse.Namespace) -> int:
         note = " (replaced the earlier files)" if existed else ""
         print(f"wrote {written[0]} and {len(written) - 1} PNG previews in {written[0].parent}{note}"
               if args.quiet else "\n".join(f"  wrote {p}" for p in written))
+    if bad:
+        what = ", ".join(f"{k}: {n}" for k, n in bad.items())
+        print(f"reuse-torch: warning: non-finite values (NaN/Inf, or beyond float32) written as they are into "
+              f"{written[0]} ({what}); the previews show them as 0", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -327,9 +338,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_resources(exp, args.yes)
     for note in exp.notes:
         print(f"reuse-torch: note: {note}", file=sys.stderr)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(None, "--out", f"{out} is not a directory")
+    _check_directory(Path(args.out))
 
     def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
         raise KeyboardInterrupt

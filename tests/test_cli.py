@@ -125,3 +125,36 @@ def test_outputs_are_checked_before_rendering(flags, field, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f": {field}:" in err and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]
+
+
+def test_a_finished_render_with_nonfinite_values_is_written_and_reported(tmp_path, capsys, monkeypatch):
+    from reuse_torch.integrators import PathTracer
+
+    orig = PathTracer.render
+
+    def poisoned(self, *a, **kw):
+        r = orig(self, *a, **kw)
+        r.layers["variance"][0, 0, 0] = float("inf")
+        r.layers["indirect"][1, 1, 1] = 1e39  # beyond float32
+        return r
+
+    monkeypatch.setattr(PathTracer, "render", poisoned)
+    assert main(["render", "cornell_box", "--width", "8", "--height", "8", "--out", str(tmp_path), "-qq"]) == 1
+    err = capsys.readouterr().err
+    assert "non-finite values" in err and "variance: 1" in err and "indirect: 1" in err
+    layers, _ = read_exr(tmp_path / "cornell_box_path_64spp_s0.exr")
+    assert np.isinf(layers["variance"][0, 0, 0]) and np.isinf(layers["indirect"][1, 1, 1])
+    assert (tmp_path / "cornell_box_path_64spp_s0.png").exists()
+
+
+def test_ctrl_c_during_a_render_is_one_line_and_status_130(tmp_path, capsys, monkeypatch):
+    from reuse_torch.integrators import PathTracer
+
+    def interrupted(self, *a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(PathTracer, "render", interrupted)
+    assert main(["render", "cornell_box", "--width", "8", "--height", "8", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "reuse-torch: interrupted; nothing was written" and "Traceback" not in "".join(err)
+    assert not tmp_path.exists() or not list(tmp_path.iterdir())

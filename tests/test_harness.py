@@ -76,7 +76,7 @@ def test_tiny_experiment_runs_end_to_end(tiny):
     adaptive = [r for r in rows if r["method"] == "adaptive"]
     assert sorted({r["sampler"] for r in adaptive}) == ["covariance", "uniform"]
     assert sorted(r["seed"] for r in adaptive) == ["0", "0", "1", "1", "2", "2"]
-    for name in ("results.md", "report.json", "plots/rmse_vs_time.png", "plots/rmse_vs_samples.png",
+    for name in ("results.md", "report.json", "plots/rmse_indirect_vs_time.png", "plots/rmse_indirect_vs_samples.png",
                  "plots/variance_maps.png"):
         assert (exp_dir / name).stat().st_size > 0, name
     report = json.loads((exp_dir / "report.json").read_text())

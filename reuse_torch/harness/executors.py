@@ -29,6 +29,7 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -95,6 +96,24 @@ def single_threaded() -> Iterator[None]:
         numba.set_num_threads(old[2])
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this process for the block: processes started in it inherit the ignored disposition.
+
+    Ctrl-C reaches the terminal's whole process group; a worker must leave it to
+    the client (which stops the pool and reports one line), also in the seconds
+    before its own initializer runs.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 class SerialExecutor:
     """Tasks in this process, in order (single-threaded like the workers)."""
 
@@ -144,7 +163,8 @@ class LocalExecutor:
 
     def map_unordered(self, fn: Callable, items: Iterable) -> Iterator[tuple[Any, Any]]:
         assert self._pool is not None, "use LocalExecutor as a context manager"
-        futures = {self._pool.submit(fn, item): item for item in items}
+        with _sigint_ignored():  # workers start (on submit) with Ctrl-C ignored, even while still importing
+            futures = {self._pool.submit(fn, item): item for item in items}
         order = {f: i for i, f in enumerate(futures)}
         pending = set(futures)
         while pending:

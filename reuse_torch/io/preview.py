@@ -134,6 +134,17 @@ def _colorbar(width: int, vmin: float, vmax: float, label: str) -> np.ndarray:
     return np.ascontiguousarray(img[:COLORBAR_HEIGHT, :width])
 
 
+def nonfinite_counts(layers: Mapping[str, ArrayLike], dtype=np.float32) -> dict[str, int]:
+    """Values per layer that are NaN/Inf, or overflow ``dtype`` (what an EXR stores), for the layers that have any."""
+    out = {}
+    for k, v in layers.items():
+        with np.errstate(over="ignore"):
+            n = int((~np.isfinite(_f64(v).astype(dtype))).sum())
+        if n:
+            out[k] = n
+    return out
+
+
 #: layers holding statistics rather than radiance: previewed in false colour
 FALSE_COLOR_LAYERS = ("variance", "indirect_variance", "V", "C", "predicted_variance", "heuristic", "support", "allocation", "score")
 
@@ -145,6 +156,7 @@ def save_image(
     exposure: float = 0.0,
     half: bool = False,
     false_color: tuple[str, ...] = FALSE_COLOR_LAYERS,
+    allow_nonfinite: bool = False,
 ) -> list[Path]:
     """Write ``<p>.exr`` (all layers + metadata, :func:`write_exr`) and a PNG per layer.
 
@@ -153,11 +165,15 @@ def save_image(
     ``false_color`` (variances, not radiance: their channel mean), use
     :func:`write_false_color_png`.
     The suffix is appended (not substituted), so ``p = "out/cbox_1.5"`` is fine.
-    The EXR is written first, so NaN/Inf pixels raise before any file is created.
+    The EXR is written first, so NaN/Inf pixels raise before any file is created;
+    with ``allow_nonfinite`` they are written as they are into the EXR (the
+    caller says so: :func:`nonfinite_counts`) and shown as 0 in the previews.
     Returns the written paths, EXR first.
     """
     base = str(path_without_suffix)
-    out = [write_exr(base + ".exr", layers, metadata, half=half)]
+    out = [write_exr(base + ".exr", layers, metadata, half=half, allow_nonfinite=allow_nonfinite)]
+    if allow_nonfinite:
+        layers = {k: np.nan_to_num(_f64(v), nan=0.0, posinf=0.0, neginf=0.0) for k, v in layers.items()}
     names = list(layers)
     main = next((n for n in names if n in ("", MAIN_LAYER)), names[0])
     for name in names:
