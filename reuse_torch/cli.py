@@ -138,7 +138,9 @@ def build_parser(method=None) -> argparse.ArgumentParser:
     x.add_argument("config", help="experiment config (YAML), e.g. configs/example_tiny.yaml")
     x.add_argument("--quick", action="store_true",
                    help="apply the config's quick: section (fewer seeds, lower resolution, ...); writes <name>_quick/")
-    x.add_argument("--out", default="results", help="results root: <out>/<name>/ and <out>/cache/ (default: results)")
+    x.add_argument("--out", default="results/local",
+                   help="results root: <out>/<name>/ and <out>/cache/ (default: results/local, kept out of git; "
+                        "the committed results were made with --out results)")
     x.add_argument("--executor", choices=("local", "dask", "serial"), default=None,
                    help="override the config's executor type (local process pool, Dask, or serial in-process)")
     x.add_argument("--workers", type=_int, default=None, help="override the executor's number of workers")
@@ -239,6 +241,11 @@ def _check_output(out: Path, stem: str) -> None:
     if not stem or "/" in stem or "\\" in stem or stem in (".", "..") or stem.startswith(".") or len(stem) > 200:
         raise InputError(None, "--name", f"expected a plain file name (no path separators, not starting with '.', "
                                          f"at most 200 characters), got {stem!r}")
+    _check_directory(out)
+
+
+def _check_directory(out: Path) -> None:
+    """``out`` is, or can be made, a writable directory (checked on its first existing ancestor)."""
     probe = out
     while not probe.exists():
         probe = probe.parent
@@ -263,7 +270,7 @@ def _set_threads(n: int | None) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from .integrators.base import Method
-    from .io import save_image
+    from .io import nonfinite_counts, save_image
     from .progress import Progress
     from .provenance import git_revision
     from .resources import check_memory
@@ -296,7 +303,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     meta = dict(render.metadata, git_revision=git_revision(), scene_source=scene.source,
                 wall_time_s=time.perf_counter() - t0)
     existed = Path(f"{out}.exr").exists()
-    written = save_image(out, render.layers, meta)
+    bad = nonfinite_counts(render.layers)
+    written = save_image(out, render.layers, meta, allow_nonfinite=bool(bad))  # never lose a finished render
     if not args.quiet:
         m = render.metadata
         print(f"{scene.name}: {method.name} {scene.camera.width}x{scene.camera.height} ({method.stem(params)}) in "
@@ -310,6 +318,11 @@ def cmd_render(args: argparse.Namespace) -> int:
         note = " (replaced the earlier files)" if existed else ""
         print(f"wrote {written[0]} and {len(written) - 1} PNG previews in {written[0].parent}{note}"
               if args.quiet else "\n".join(f"  wrote {p}" for p in written))
+    if bad:
+        what = ", ".join(f"{k}: {n}" for k, n in bad.items())
+        print(f"reuse-torch: warning: non-finite values (NaN/Inf, or beyond float32) written as they are into "
+              f"{written[0]} ({what}); the previews show them as 0", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -355,9 +368,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_resources(exp, args.yes)
     for note in exp.notes:
         print(f"reuse-torch: note: {note}", file=sys.stderr)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(None, "--out", f"{out} is not a directory")
+    _check_directory(Path(args.out))
 
     def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
         raise KeyboardInterrupt
