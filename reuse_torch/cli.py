@@ -400,7 +400,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- report, compare
 def cmd_report(args: argparse.Namespace) -> int:
     """``reuse-torch report RESULTS_DIR``: exit 0, or 1 if the experiment has failed or missing runs."""
-    from .harness.page import read_manifest, write_experiment_page
+    from .harness.page import write_experiment_page
 
     exp_dir = Path(args.results_dir)
     if not exp_dir.is_dir():
@@ -410,42 +410,16 @@ def cmd_report(args: argparse.Namespace) -> int:
         if args.quiet < 2:
             print(f"wrote {page}")
         return 0
-    from .harness import load_config, write_report
+    from .harness.rebuild import rebuild_report
     from .plugins import load_plugins
 
     load_plugins(args.plugin)
-    manifest = read_manifest(exp_dir)
-    config = _report_config(exp_dir, manifest)
-    exp = load_config(config, quick=bool(manifest.get("quick")), allow_large=True)
-    if exp.name != exp_dir.name:
-        raise InputError(config, "name", f"gives the experiment {exp.name!r}, the folder is {exp_dir.name!r} "
-                                         f"(renamed?); use --page-only to rebuild the page alone")
-    want = [p["point_id"] for p in manifest["points"]]
-    from .harness.runs import point_id
-
-    have = [point_id(exp, p) for p in exp.points]
-    if have != want:
-        raise InputError(config, "runs", f"the config's points differ from those in {exp_dir / 'report.json'} "
-                                         f"(edited since the run?); rerun `reuse-torch run {config}` or use --page-only")
-    files = write_report(exp, exp_dir.parent)
+    files = rebuild_report(exp_dir)
     if not args.quiet:
-        print(f"{exp.name}: {files.ok} finished runs, {files.failed} failed, {files.missing} missing")
+        print(f"{exp_dir.name}: {files.ok} finished runs, {files.failed} failed, {files.missing} missing")
     if args.quiet < 2:
         print(f"wrote {files.csv.parent}/: results.csv, results.md, report.json, plots/, images/, index.html")
     return 1 if (files.failed or files.missing) else 0
-
-
-def _report_config(exp_dir: Path, manifest: dict) -> Path:
-    """The config report.json names: as written (relative to the working directory of the run), or relative to
-    the folder's results root's parent (``results/<name>`` -> ``.``)."""
-    name = manifest.get("config")
-    if not name:
-        raise InputError(exp_dir / "report.json", "config", "names no config; use --page-only")
-    for cand in (Path(name), exp_dir.parent.parent / name):
-        if cand.is_file():
-            return cand
-    raise InputError(exp_dir / "report.json", "config", f"the config {name} is not found (from here or from "
-                                                         f"{exp_dir.parent.parent}); use --page-only")
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

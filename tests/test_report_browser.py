@@ -178,9 +178,12 @@ def test_experiment_page_in_chromium(tiny_quick, chromium, tmp_path):
     assert hidden == [True, True, False, True, True]
     page.keyboard.press("ArrowRight")
     assert o.state()["active"] == 3
+    views = o.state()["views"]
+    assert views[:2] == ["image", "seed"] and "relmse" in views
     page.keyboard.press("m")
     assert o.state()["view"] == "seed"
-    page.keyboard.press("m")
+    for _ in range(views.index("relmse") - 1):
+        page.keyboard.press("m")
     assert o.state()["view"] == "relmse"
     spec = next(v for v in doc["views"] if v["key"] == "relmse")
     relmse = np.asarray(page.evaluate("Array.from(reuseViewer.data('p3', 'relmse'))"), np.float64).reshape(H, W)
@@ -192,9 +195,12 @@ def test_experiment_page_in_chromium(tiny_quick, chromium, tmp_path):
     assert o.state()["view"] == "image"
     page.keyboard.press("i")
     assert o.state()["view"] == "relmse"
-    page.keyboard.press("M")
-    page.keyboard.press("M")
+    for _ in range(views.index("relmse")):
+        page.keyboard.press("M")
     assert o.state()["view"] == "image"
+    page.keyboard.press("M")
+    assert o.state()["view"] == views[-1]  # wraps around
+    page.keyboard.press("m")
     page.keyboard.press("g")
     assert o.state()["mode"] == "grid"
 
@@ -238,7 +244,7 @@ def test_experiment_page_in_chromium(tiny_quick, chromium, tmp_path):
     means = []
     for row, point in zip(cells, doc["table"]["rows"]):
         mine = [r for r in rows if r["point_id"] == point["point_id"]["text"]]
-        for col in ("rmse", "relmse", "time_s", "samples_spent"):
+        for col in ("rmse", "relmse", "rmse_indirect", "relmse_indirect", "time_s", "samples_spent"):
             assert float(row[col][0]) == pytest.approx(np.mean([float(r[col]) for r in mine]), rel=1e-15)
         means.append(float(row["rmse"][0]))
     assert [r["rmse"][2] for r in cells] == [m == min(means) for m in means]

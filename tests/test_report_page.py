@@ -108,15 +108,18 @@ def test_experiment_page_panels_and_views(tiny_quick):
     assert [p.role for p in page.panels] == ["reference"] + ["point"] * 4
     assert [p.label for p in page.panels] == ["reference", "ilfr", "ilfr", "adaptive: uniform", "adaptive: covariance"]
     assert [p.sublabel for p in page.panels[1:3]] == ["mp=1, n=16", "mp=4, n=16"]
-    assert set(page.panels[0].views) == {"image"}  # no indirect metric: no indirect views
+    assert "rmse_indirect" in report["metrics"]  # an indirect metric: the indirect views are there
+    assert set(page.panels[0].views) == {"image", "indirect"}
     for p, point in zip(page.panels[1:], report["points"]):
         layers, _ = read_exr(exp_dir / "images" / f"{point['point_id']}.exr")
-        stats = {"variance", "heuristic", "allocation", "score", "support"} & set(layers)
-        assert set(p.views) == {"image", "seed", "relmse", "abs"} | stats, p.label
+        stats = {"variance", "indirect_variance", "heuristic", "allocation", "score", "support"} & set(layers)
+        assert {"variance", "indirect_variance", "heuristic", "support"} <= stats
+        assert set(p.views) == {"image", "seed", "indirect", "relmse", "relmse_indirect", "abs"} | stats, p.label
         assert (p.label.startswith("adaptive")) == ("allocation" in p.views)
     doc = page_document(page)
-    assert [v["key"] for v in doc["views"]] == ["image", "seed", "relmse", "abs", "variance", "heuristic",
-                                               "allocation", "score", "support"]
+    assert [v["key"] for v in doc["views"]] == ["image", "seed", "indirect", "relmse", "relmse_indirect", "abs",
+                                               "variance", "indirect_variance", "heuristic", "allocation", "score",
+                                               "support"]
     assert (exp_dir / "index.html").is_file() and (exp_dir / "page" / "panel-4.js").is_file()
 
 
@@ -137,6 +140,9 @@ def test_experiment_page_images_are_the_files(tiny_quick):
         assert np.array_equal(p.views["seed"], read_exr(exp_dir / "runs" / f"{mine[0]['run_id']}.exr")[0]["image"])
         # float32 storage of the mean and variance images: agreement to ~1e-6, not bit-for-bit
         assert p.views["relmse"].mean() == pytest.approx(np.mean([float(r["relmse"]) for r in mine]), rel=2e-5)
+        assert p.views["relmse_indirect"].mean() == pytest.approx(
+            np.mean([float(r["relmse_indirect"]) for r in mine]), rel=2e-5)
+        assert np.array_equal(p.views["indirect"], read_exr(exp_dir / "images" / f"{pid}.exr")[0]["indirect"])
         np.testing.assert_allclose(p.views["abs"], np.abs(mean.astype(np.float64) - ref).mean(axis=2), rtol=1e-12)
         blobs = panel_blobs(page, p)
         for key, a in p.views.items():
@@ -150,20 +156,21 @@ def test_experiment_table_equals_results_csv(tiny_quick):
     rows = read_csv(exp_dir / "results.csv")
     table = doc["table"]
     keys = [c["key"] for c in table["columns"]]
+    metrics = ["rmse_indirect", "relmse_indirect", "rmse", "relmse"]  # configs/example_tiny.yaml's, in its order
     assert keys == ["method", "sampler", "mp", "n", "m1", "n1", "mbar2", "n2", "pool", "seeds", "samples_spent",
-                    "time_s", "rmse", "relmse"]
+                    "time_s", *metrics]
     assert len(table["rows"]) == 4
     for row in table["rows"]:
         mine = [r for r in rows if r["point_id"] == row["point_id"]["text"]]
         assert row["seeds"]["text"] == "2" and row["method"]["text"] == mine[0]["method"]
-        for col in ("samples_spent", "time_s", "rmse", "relmse"):
+        for col in ("samples_spent", "time_s", *metrics):
             vals = np.array([float(r[col]) for r in mine])
             assert row[col]["value"] == pytest.approx(vals.mean(), rel=1e-15)
             assert row[col]["se"] == pytest.approx(vals.std(ddof=1) / math.sqrt(2), rel=1e-12)
             m, se = mean_and_stderr(vals)
             digits = {"samples_spent": 6, "time_s": 3}.get(col, 4)
             assert row[col]["text"] == (f"{m:.{digits}g} ± {se:.2g}" if se else f"{m:.{digits}g}")
-    for col in ("rmse", "relmse", "time_s"):
+    for col in ("time_s", *metrics):
         vals = [r[col]["value"] for r in table["rows"]]
         assert table["best"][col] == [int(np.argmin(vals))]
     assert "samples_spent" not in table["best"]  # fewer samples is not "better"
@@ -306,19 +313,28 @@ def test_report_rebuilds_an_interrupted_experiment(tiny_quick, tmp_path, capsys,
     import shutil
 
     out, exp_dir = tiny_quick
-    copy = tmp_path / "results"
+    copy = tmp_path / "results" / "local"
     shutil.copytree(out, copy)
     d = copy / exp_dir.name
     want_csv = (d / "results.csv").read_text()
     for name in ("results.csv", "results.md", "index.html"):
         (d / name).unlink()
     shutil.rmtree(d / "page")
-    monkeypatch.chdir(Path(__file__).resolve().parent.parent)  # report.json names configs/example_tiny.yaml
+    # report.json names the config as the run was given it: relative, found from a folder above the results
+    config = tmp_path / "configs" / "example_tiny.yaml"
+    config.parent.mkdir()
+    shutil.copy(Path(__file__).resolve().parent.parent / "configs" / "example_tiny.yaml", config)
+    manifest = json.loads((d / "report.json").read_text())
+    (d / "report.json").write_text(json.dumps({**manifest, "config": "configs/example_tiny.yaml"}))
+    monkeypatch.chdir(d)
     assert main(["report", str(d), "--quiet", "--quiet"]) == 0
     assert (d / "results.csv").read_text() == want_csv
     assert (d / "index.html").is_file() and (d / "page" / "panel-4.js").is_file()
     (d / "index.html").unlink()
     assert main(["report", str(d), "--page-only", "-qq"]) == 0 and (d / "index.html").is_file()
+    config.write_text(config.read_text().replace("mp: [1, 4]", "mp: [1, 2]"))  # edited since the run
+    assert main(["report", str(d), "-qq"]) == 2
+    assert "example_tiny.yaml: runs: the config's points differ" in _one_line_error(capsys)
     assert main(["report", str(tmp_path / "nothing-here")]) == 2
     assert "no such directory" in _one_line_error(capsys)
     assert main(["report", str(tmp_path), "--page-only"]) == 2

@@ -14,7 +14,8 @@ complete example), :mod:`.runs` (runs and their stable ids), :mod:`.tasks`
 records, the reference cache, metrics), :mod:`.executors` (local process pool,
 Dask, serial), :mod:`.runner` (running an experiment, resumable),
 :mod:`.report` (CSV, Markdown, images over seeds, plots, report.json),
-:mod:`.page` (the interactive index.html of a results folder), :mod:`.compare`
+:mod:`.page` (the interactive index.html of a results folder), :mod:`.rebuild`
+(a folder's report again from its records), :mod:`.compare`
 (the same page and metrics for any EXRs against a reference).
 """
 
