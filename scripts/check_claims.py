@@ -1,119 +1,218 @@
 #!/usr/bin/env python
 """Check the seed paper's relative claims (README, Method M12; the paper's Figs. 2-8) on finished experiments.
 
-Reads ``results/<exp>/results.csv`` and the per-point mean/variance EXRs the
-harness wrote (``images/<point_id>.exr``) and prints, per figure, the numbers
-the claim is about and whether it held. Writes the same as Markdown.
+Every sub-claim is a paired comparison over seeds (the methods of an
+experiment share their seeds) on the quantity the claim is about: per-seed
+MSE of the indirect layer for error claims, per-pixel variance over seeds
+(jackknife over seeds) for variance claims, bias^2 against the reference for
+bias claims. Each gets its estimate, standard error and z, and a verdict:
+held (z >= 2), not held (z <= -2) or not resolved (README, Method M12).
 
     python scripts/check_claims.py [--root results] [--suffix _quick] [--out results/claims.md]
+
+Image-based sub-claims need the per-seed EXRs (``runs/*.exr``, not committed):
+run the experiment here first; the script names the command.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from reuse_torch.io import atomic_write_text, read_exr
+from reuse_torch.harness.evidence import ExperimentEvidence, PointEvidence, load_experiment
+from reuse_torch.io import atomic_write_text
+from reuse_torch.stats import (Estimate, bias_variance, combine, fit_inverse_n, jackknife, paired_difference, spearman,
+                               verdict)
+
+#: the paper's numbers, quoted beside ours
+PAPER = {
+    "fig2_variance_split": "Var(a) ~ Var(b) + Var(c); (b) dominated by the variance term, (c) by the covariance term",
+    "fig3_uniform_vs_adaptive": "adaptive (M = 4 equivalent) variance below uniform M = 4 and M = 5 (equal time); "
+                                "H_p map resembles the variance map",
+    "fig4_m1_sweep": "time grows with M_1; variance not monotone in M_1, differences small; M_1 = 1 chosen",
+    "fig5_samplers": "RMSE: covariance < geometric < contrast < entropy < SURE = uniform",
+    "fig6_recursive": "adaptive alone lowest RMSE; recursive filtering lowers variance but adds bias",
+}
 
 
-def points(exp_dir: Path) -> dict[str, dict]:
-    """point_id -> {rows, mean RMSE of the indirect image, its stderr, mean time, samples,
-    per-pixel variance over seeds of the indirect image (mean over pixels), V, C}."""
-    rows = defaultdict(list)
-    with open(exp_dir / "results.csv") as f:
-        for r in csv.DictReader(f):
-            if r["status"] == "ok":
-                rows[r["point_id"]].append(r)
-    out = {}
-    for pid, rs in rows.items():
-        # the reuse methods differ in the indirect light; direct light is estimated apart (and alike)
-        key = "rmse_indirect" if "rmse_indirect" in rs[0] else "rmse"
-        rmse = np.array([float(r[key]) for r in rs])
-        layers, _ = read_exr(exp_dir / "images" / f"{pid}.exr")
-        var_key = "indirect_variance" if "indirect_variance" in layers else "variance"
-        out[pid] = {
-            "row": rs[0], "n": len(rs), "rmse": rmse.mean(), "rmse_se": rmse.std(ddof=1) / math.sqrt(len(rs)) if len(rs) > 1 else math.nan,
-            "time": np.mean([float(r["time_s"]) for r in rs]), "samples": np.mean([float(r["samples_spent"]) for r in rs]),
-            "var": float(layers[var_key].mean()) if var_key in layers else math.nan,
-            "V": float(layers["V"].mean()) if "V" in layers else math.nan,
-            "C": float(layers["C"].mean()) if "C" in layers else math.nan,
-        }
-    return out
+def mse(p: PointEvidence) -> dict[int, float]:
+    """{seed: MSE of the indirect layer} (rmse_indirect^2; full-image rmse^2 if the method has no indirect layer)."""
+    m = p.metric("rmse_indirect") or p.metric("rmse")
+    return {s: v * v for s, v in m.items()}
 
 
-def find(pts: dict, **want) -> dict:
-    """The one point whose CSV row matches ``want`` (values compared as strings)."""
-    hits = [p for p in pts.values() if all(str(p["row"].get(k, "")) == str(v) for k, v in want.items())]
-    if len(hits) != 1:
-        raise KeyError(f"{len(hits)} points match {want}")
-    return hits[0]
+def lower(a: PointEvidence, b: PointEvidence, what: str) -> tuple[str, str]:
+    """Sub-claim "a has lower indirect MSE than b": paired per-seed MSE difference b - a, relative to b's MSE."""
+    d = paired_difference(mse(a), mse(b))
+    rel = d.value / np.mean(list(mse(b).values()))
+    return f"{what}: MSE(b) - MSE(a) = {d.text()} ({rel:+.1%} of b)", verdict(d.z)
 
 
-def fig2(pts) -> list[str]:
-    a, b, c = find(pts, mp=1, n=128), find(pts, mp=16, n=128), find(pts, mp=1, n=1024)
-    held = 0.5 < a["var"] / (b["var"] + c["var"]) < 2 and b["V"] > b["C"] and c["C"] > c["V"]
-    return [f"Var(a) = {a['var']:.3g}, Var(b) + Var(c) = {b['var'] + c['var']:.3g} (ratio {a['var'] / (b['var'] + c['var']):.2f}); "
-            f"(b) V/C = {b['V'] / b['C']:.2f}, (c) C/V = {c['C'] / c['V']:.2f}", "held" if held else "not held"]
+def pixel_variance(images: np.ndarray) -> float:
+    """Mean over pixels and channels of the per-pixel variance over seeds; ``images`` [S, H, W, C]."""
+    return float(images.var(axis=0, ddof=1).mean())
 
 
-def fig3(pts) -> list[str]:
-    u4, u5 = find(pts, method="ilfr", mp=4), find(pts, method="ilfr", mp=5)
-    ad = find(pts, method="adaptive", sampler="covariance")
-    held = ad["var"] < u4["var"]
-    return [f"variance: adaptive {ad['var']:.3g} vs uniform M=4 {u4['var']:.3g} (x{ad['var'] / u4['var']:.2f}), M=5 {u5['var']:.3g} "
-            f"(x{ad['var'] / u5['var']:.2f}); time adaptive {ad['time']:.1f} s, M=4 {u4['time']:.1f} s, M=5 {u5['time']:.1f} s; "
-            f"RMSE {ad['rmse']:.4f} / {u4['rmse']:.4f} / {u5['rmse']:.4f}", "held" if held else "not held"]
+def variance_ratio(a: PointEvidence, b: PointEvidence, layer: str = "indirect") -> Estimate:
+    """log(Var_b / Var_a) of per-pixel variance over seeds, jackknifed over the common seeds (paired)."""
+    seeds = sorted(set(a.rows) & set(b.rows))
+    ia = a.images(layer)[[sorted(a.rows).index(s) for s in seeds]]
+    ib = b.images(layer)[[sorted(b.rows).index(s) for s in seeds]]
+    both = np.stack([ia, ib], axis=1)  # [S, 2, H, W, C]
+    return jackknife(lambda x: math.log(pixel_variance(x[:, 1]) / pixel_variance(x[:, 0])), both)
 
 
-def fig4(pts) -> list[str]:
-    ps = sorted(pts.values(), key=lambda p: int(p["row"]["m1"]))
-    times = [p["time"] for p in ps]
-    var = [p["var"] for p in ps]
-    grows = np.corrcoef(range(len(times)), times)[0, 1] > 0.5
-    spread = (max(var) - min(var)) / np.mean(var)
-    return [f"M_1 = 1..{len(ps)}: time {', '.join(f'{t:.1f}' for t in times)} s; variance {', '.join(f'{v:.3g}' for v in var)} "
-            f"(spread {spread:.0%}); best M_1 = {int(ps[int(np.argmin(var))]['row']['m1'])}",
-            "held" if grows and spread < 0.5 else "partly held" if grows or spread < 0.5 else "not held"]
+def ratio_text(e: Estimate) -> str:
+    return f"x{math.exp(-e.value):.3f} (log ratio {e.text()})"
 
 
-def fig5(pts) -> list[str]:
-    names = {"uniform": find(pts, method="ilfr")}
-    for s in ("covariance", "geometric", "contrast", "entropy", "sure"):
-        names[s] = find(pts, method="adaptive", sampler=s)
-    order = sorted(names, key=lambda k: names[k]["rmse"])
-    cov, uni = names["covariance"], names["uniform"]
-    gap = (uni["rmse"] - cov["rmse"]) / math.hypot(cov["rmse_se"], uni["rmse_se"])  # in standard errors
-    text = " < ".join(f"{k} {names[k]['rmse']:.4f}" for k in order)
-    text += f" (paper: covariance < geometric < contrast < entropy < SURE = uniform); covariance vs uniform: {gap:+.1f} s.e."
-    if gap < 2:
-        return [text, "not resolved (within 2 standard errors)" if gap > -2 else "not held"]
-    return [text, "held" if order[0] == "covariance" else "partly held: covariance beats uniform"]
+def equivalent(e: Estimate, tol: float = math.log(1.25)) -> str:
+    """Verdict for "log ratio ~ 0": held if the 2-se interval lies within ±tol, not held if outside it."""
+    if not math.isfinite(e.se):
+        return "not resolved"
+    if abs(e.value) + 2 * e.se <= tol:
+        return "held"
+    return "not held" if abs(e.value) - 2 * e.se > tol else "not resolved"
 
 
-def fig6(pts) -> list[str]:
-    plain = find(pts, method="ilfr", recursive_passes=0)
-    rf = find(pts, method="ilfr", recursive_passes=1)
-    ad = find(pts, method="adaptive", recursive_passes=0)
-    adrf = find(pts, method="adaptive", recursive_passes=1)
-    best = min((plain, rf, ad, adrf), key=lambda p: p["rmse"])
-    held = best is ad
-    return [f"RMSE plain {plain['rmse']:.4f}, recursive {rf['rmse']:.4f}, adaptive {ad['rmse']:.4f}, adaptive + recursive {adrf['rmse']:.4f}; "
-            f"variance plain {plain['var']:.3g}, recursive {rf['var']:.3g}", "held" if held else "not held"]
+def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
+    """Var(a) ~ Var(b) + Var(c); the split measured from the N-scaling Var(N) = V/N + C per M_p."""
+    a, b, c = ev.find(mp=1, n=128), ev.find(mp=16, n=128), ev.find(mp=1, n=1024)
+    seeds = sorted(set(a.rows) & set(b.rows) & set(c.rows))
+    pick = lambda p: p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]]  # noqa: E731
+    abc = np.stack([pick(a), pick(b), pick(c)], axis=1)
+    sum_ratio = jackknife(lambda x: math.log((pixel_variance(x[:, 1]) + pixel_variance(x[:, 2])) / pixel_variance(x[:, 0])), abc)
+    lines = [f"Var(b) + Var(c) vs Var(a): {ratio_text(Estimate(-sum_ratio.value, sum_ratio.se, sum_ratio.n))}"]
+    verdicts = [equivalent(sum_ratio)]
+    for mp, n_at, dominant in ((16, 128, "V"), (1, 1024, "C")):
+        pts = sorted((p for p in ev.points.values() if p.row.get("mp") == str(mp)), key=lambda p: int(p.row["n"]))
+        ns = [int(p.row["n"]) for p in pts]
+        if len(ns) < 3:
+            lines.append(f"M_p = {mp}: {len(ns)} values of N, the split needs >= 3 (see configs/fig2_variance_split.yaml)")
+            verdicts.append("not resolved")
+            continue
+        stack = np.stack([p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]] for p in pts], axis=1)
+
+        def log_v_over_c(x, n_at=n_at, ns=ns):
+            coef_v, coef_c = fit_inverse_n(ns, [pixel_variance(x[:, i]) for i in range(len(ns))])
+            return math.log(max(coef_v / n_at, 1e-30) / max(coef_c, 1e-30))
+
+        e = jackknife(log_v_over_c, stack)
+        sign = 1 if dominant == "V" else -1
+        lines.append(f"M_p = {mp}, N = {n_at} (fit over N = {ns}): V/C = {math.exp(e.value):.3g} "
+                     f"(log {e.text()}); claim: {dominant} dominates")
+        verdicts.append(verdict(sign * e.z))
+        pred = next((p for p in pts if int(p.row["n"]) == n_at), None)
+        if pred is not None:
+            try:
+                model = pred.images("predicted_variance").mean(axis=0)
+                measured = pred.images("indirect").var(axis=0, ddof=1)
+                r = (model / np.maximum(measured, 1e-30))[measured > 0]
+                lines.append(f"  model (V_p + C_p)/N_s^2 over measured variance at (M_p, N) = ({mp}, {n_at}): median "
+                             f"{np.median(r):.2f}, {np.mean((r > 0.5) & (r < 2)):.0%} of pixels within 2x")
+            except KeyError:
+                pass
+    return lines, combine(verdicts)
+
+
+def hp_predicts_variance(p: PointEvidence, threshold: float = 0.5) -> tuple[str, str]:
+    """Rank correlation of the mean H_p map with the measured indirect variance map, jackknifed; claim rho > threshold."""
+    h, ind = p.images("heuristic"), p.images("indirect").mean(axis=-1)  # [S, H, W]: H_p is one channel
+    h = h.mean(axis=-1) if h.ndim == ind.ndim + 1 else h
+    both = np.stack([h, ind], axis=1)
+    e = jackknife(lambda x: spearman(x[:, 0].mean(axis=0), x[:, 1].var(axis=0, ddof=1)), both)
+    z = (e.value - threshold) / e.se if e.se > 0 else math.nan
+    return (f"H_p map vs measured variance map: Spearman rho = {e.value:.2f} ± {e.se:.2f} "
+            f"(claim rho > {threshold}: z = {z:+.1f}, n = {e.n})", verdict(z))
+
+
+def fig3(ev):
+    u4, u5 = ev.find(method="ilfr", mp=4), ev.find(method="ilfr", mp=5)
+    ad = ev.find(method="adaptive", sampler="covariance")
+    subs = [lower(ad, u4, "adaptive vs uniform M=4 (equal samples)"),
+            lower(ad, u5, "adaptive vs uniform M=5 (equal time)")]
+    for name, u in (("M=4", u4), ("M=5", u5)):
+        e = variance_ratio(ad, u)
+        subs.append((f"indirect variance adaptive / uniform {name}: {ratio_text(e)}", verdict(e.z)))
+    t = paired_difference(ad.metric("time_s"), u5.metric("time_s"))
+    subs.append(hp_predicts_variance(u4))
+    lines = [s for s, _ in subs] + [f"time uniform M=5 - adaptive: {t.text('.2f')} s (equal time needs workers: 1)"]
+    return lines, combine([v for _, v in subs])
+
+
+def fig4(ev):
+    ps = sorted(ev.points.values(), key=lambda p: int(p.row["m1"]))
+    m1 = np.array([int(p.row["m1"]) for p in ps], float)
+    times = np.stack([[p.metric("time_s")[s] for p in ps] for s in sorted(ps[0].rows)])  # [S, K]
+    slope = jackknife(lambda t: float(np.polyfit(m1, t.mean(axis=0), 1)[0]), times)
+    lines = [f"time slope over M_1: {slope.text('.3g')} s per unit M_1"]
+    verdicts = [verdict(slope.z)]
+    base = ps[0]
+    rel = []
+    for p in ps[1:]:
+        d = paired_difference(mse(base), mse(p))
+        rel.append(abs(d.value) / np.mean(list(mse(base).values())) + 2 * d.se / np.mean(list(mse(base).values())))
+        lines.append(f"M_1 = {p.row['m1']} vs 1: MSE difference {d.text()}")
+    small = max(rel) <= 0.10
+    lines.append(f"largest |MSE difference| + 2 se relative to M_1 = 1: {max(rel):.1%} (claim: within 10%)")
+    verdicts.append("held" if small else "not resolved")
+    return lines, combine(verdicts)
+
+
+def fig5(ev):
+    cov = ev.find(method="adaptive", sampler="covariance")
+    others = {"uniform": ev.find(method="ilfr")}
+    for s in ("geometric", "contrast", "entropy", "sure"):
+        others[s] = ev.find(method="adaptive", sampler=s)
+    subs = [lower(cov, p, f"covariance vs {name}") for name, p in others.items()]
+    order = sorted({"covariance": cov, **others}.items(), key=lambda kv: np.mean(list(mse(kv[1]).values())))
+    lines = [s for s, _ in subs] + ["order by mean MSE: " + " < ".join(k for k, _ in order)]
+    return lines, combine([v for _, v in subs])
+
+
+def fig6(ev):
+    plain = ev.find(method="ilfr", recursive_passes=0)
+    rf = ev.find(method="ilfr", recursive_passes=1)
+    ad = ev.find(method="adaptive", recursive_passes=0)
+    adrf = ev.find(method="adaptive", recursive_passes=1)
+    subs = [lower(ad, p, f"adaptive vs {n}") for n, p in (("plain", plain), ("recursive", rf), ("adaptive + recursive", adrf))]
+    ref = ev.reference()
+    if ref is not None and "indirect" in ref:
+        rvar = ref.get("indirect_variance")
+        seeds = sorted(set(plain.rows) & set(rf.rows))
+        both = np.stack([plain.images("indirect")[[sorted(plain.rows).index(s) for s in seeds]],
+                         rf.images("indirect")[[sorted(rf.rows).index(s) for s in seeds]]], axis=1)
+        e = jackknife(lambda x: bias_variance(x[:, 1], ref["indirect"], rvar)[0] - bias_variance(x[:, 0], ref["indirect"], rvar)[0], both)
+        bp, vp = bias_variance(both[:, 0], ref["indirect"], rvar)
+        br, vr = bias_variance(both[:, 1], ref["indirect"], rvar)
+        subs.append((f"bias^2 plain {bp:.3g}, recursive {br:.3g} (difference {e.text()}); variance plain {vp:.3g}, "
+                     f"recursive {vr:.3g}", verdict(e.z)))
+        ve = variance_ratio(rf, plain)
+        subs.append((f"variance recursive / plain: {ratio_text(ve)}", verdict(ve.z)))
+    else:
+        subs.append(("bias^2: the reference EXR is not here (run the experiment here)", "not resolved"))
+    return [s for s, _ in subs], combine([v for _, v in subs])
 
 
 CLAIMS = {
     "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
-    "fig4_m1_sweep": ("Fig. 4: time grows with M_1; variance not monotone, differs little", fig4),
-    "fig5_samplers": ("Fig. 5: RMSE order of the samplers at equal budget", fig5),
-    "fig6_recursive": ("Fig. 6: adaptive alone lowest RMSE; recursive filtering smooths but adds bias", fig6),
+    "fig4_m1_sweep": ("Fig. 4: time grows with M_1; error differs little", fig4),
+    "fig5_samplers": ("Fig. 5: covariance sampler lowest error at equal budget", fig5),
+    "fig6_recursive": ("Fig. 6: adaptive alone lowest error; recursive filtering smooths but adds bias", fig6),
 }
+
+
+def check(name: str, exp_dir: Path) -> tuple[list[str], str]:
+    """(measured lines, verdict) of one experiment; a missing image or point is 'cannot evaluate'."""
+    try:
+        return CLAIMS[name][1](load_experiment(exp_dir))
+    except (KeyError, ValueError, FileNotFoundError) as e:
+        return [f"cannot evaluate: {e}"], "-"
 
 
 def main() -> int:
@@ -122,27 +221,25 @@ def main() -> int:
     ap.add_argument("--suffix", default="_quick")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    lines = ["| experiment | claim | measured | outcome |", "|---|---|---|---|"]
+    lines = ["| experiment | claim | paper | measured (paired over seeds: estimate ± se, z) | verdict |",
+             "|---|---|---|---|---|"]
     missing = []
-    for name, (claim, check) in CLAIMS.items():
+    for name, (claim, _) in CLAIMS.items():
         exp_dir = Path(args.root) / f"{name}{args.suffix}"
-        if not (exp_dir / "results.csv").exists() or not any((exp_dir / "images").glob("*.exr")):
-            # the per-point EXRs (mean and variance over seeds) are not committed: the experiment must run here
+        runs = list((exp_dir / "runs").glob("*.exr")) if (exp_dir / "runs").is_dir() else []
+        if not (exp_dir / "results.csv").exists() or not runs:
             quick = " --quick" if args.suffix == "_quick" else ""
             missing.append(f"reuse-torch run configs/{name}.yaml{quick} --out {args.root}")
-            lines.append(f"| {name}{args.suffix} | {claim} | not run here | - |")
+            lines.append(f"| {name}{args.suffix} | {claim} | {PAPER.get(name, '')} | not run here | - |")
             continue
-        try:
-            measured, outcome = check(points(exp_dir))
-        except (KeyError, ValueError) as e:
-            measured, outcome = f"cannot evaluate: {e}", "-"
-        lines.append(f"| {name}{args.suffix} | {claim} | {measured} | {outcome} |")
+        measured, outcome = check(name, exp_dir)
+        lines.append(f"| {name}{args.suffix} | {claim} | {PAPER.get(name, '')} | {'<br>'.join(measured)} | {outcome} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
         atomic_write_text(args.out, text)
     if missing:
-        print("check_claims: these experiments have no per-point images here (their EXRs are not committed); "
+        print("check_claims: these experiments have no per-seed images here (runs/*.exr are not committed); "
               "run them first:\n  " + "\n  ".join(missing), file=sys.stderr)
         return 1
     return 0

@@ -1,0 +1,70 @@
+"""scripts/check_claims.py on synthetic experiment folders whose answer is known (README, Method M12)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reuse_torch.io import write_exr
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "check_claims.py"
+COLUMNS = ["experiment", "method", "sampler", "seed", "mp", "n", "samples_spent", "time_s", "rmse", "rmse_indirect",
+           "status", "run_id", "point_id"]
+
+
+@pytest.fixture(scope="module")
+def claims():
+    spec = importlib.util.spec_from_file_location("check_claims", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def fig3_folder(root: Path, adaptive_noise: float, seeds: int = 12) -> Path:
+    """A fig3-like folder: truth t, uniform M=4/5 with noise 0.1 (M=5 a bit less), adaptive with ``adaptive_noise``;
+    H_p of the M=4 point = its noise level map (so it predicts the variance map)."""
+    exp = root / "fig3_uniform_vs_adaptive_quick"
+    (exp / "runs").mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    truth = rng.uniform(0.2, 1.0, (16, 16, 3))
+    level = np.linspace(0.5, 1.5, 16)[None, :, None] * np.ones((16, 1, 1))  # noise grows left to right
+    points = {"u4": ("ilfr", "", 4, 0.1), "u5": ("ilfr", "", 5, 0.095), "ad": ("adaptive", "covariance", "", adaptive_noise)}
+    rows = []
+    for k, (pid, (method, sampler, mp, sigma)) in enumerate(points.items()):
+        for s in range(seeds):
+            noise = np.random.default_rng(100 * s + 7).normal(size=truth.shape)  # shared across points (CRN)
+            img = truth + sigma * level * noise + np.random.default_rng(1000 * k + s).normal(0, 0.002, truth.shape)
+            write_exr(exp / "runs" / f"{pid}-s{s}.exr", {"indirect": img.astype(np.float32), "image": img.astype(np.float32),
+                                                         "heuristic": level[..., 0].astype(np.float32)})
+            err = float(np.sqrt(((img - truth) ** 2).mean()))
+            rows.append({"experiment": exp.name, "method": method, "sampler": sampler, "seed": s, "mp": mp, "n": 64,
+                         "samples_spent": 1, "time_s": 1.0 + 0.01 * s, "rmse": err, "rmse_indirect": err,
+                         "status": "ok", "run_id": f"{pid}-s{s}", "point_id": pid})
+    with open(exp / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    return exp
+
+
+@pytest.mark.parametrize("noise, expected", [(0.07, "held"), (0.13, "partly held")])  # 0.13: worse error, H_p still predicts
+def test_fig3_verdict_follows_the_data(claims, tmp_path, noise, expected):
+    measured, outcome = claims.check("fig3_uniform_vs_adaptive", fig3_folder(tmp_path, noise))
+    assert outcome == expected, measured
+    assert any("Spearman" in m for m in measured)
+
+
+def test_fig3_not_resolved_when_methods_are_equal(claims, tmp_path):
+    measured, outcome = claims.check("fig3_uniform_vs_adaptive", fig3_folder(tmp_path, 0.0975))
+    assert outcome != "held" and outcome != "not held", measured
+
+
+def test_missing_images_are_named(claims, tmp_path):
+    exp = fig3_folder(tmp_path, 0.07)
+    next((exp / "runs").glob("ad-s0.exr")).unlink()
+    measured, outcome = claims.check("fig3_uniform_vs_adaptive", exp)
+    assert outcome == "-" and "ad-s0.exr" in measured[0]
