@@ -167,7 +167,11 @@ def fig5(ev):
     cov = ev.find(method="adaptive", sampler="covariance")
     others = {"uniform": ev.find(method="ilfr")}
     for s in ("geometric", "contrast", "entropy", "sure"):
-        others[s] = ev.find(method="adaptive", sampler=s)
+        for m1 in (16, 1):  # the paper's text (M_1 = 16) and its caption (M_1 = 1, pooled)
+            try:
+                others[f"{s} (M_1 = {m1})"] = ev.find(method="adaptive", sampler=s, m1=m1)
+            except KeyError:
+                pass
     subs = [lower(cov, p, f"covariance vs {name}") for name, p in others.items()]
     order = sorted({"covariance": cov, **others}.items(), key=lambda kv: np.mean(list(mse(kv[1]).values())))
     lines = [s for s, _ in subs] + ["order by mean MSE: " + " < ".join(k for k, _ in order)]

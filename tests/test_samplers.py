@@ -144,8 +144,22 @@ def contrast_stage1() -> Stage1:
     return Stage1(4, 4, sample_pixel=pix, sample_value=val)
 
 
-def test_contrast_by_hand():
-    s = get_sampler("contrast")(contrast_stage1())
+def test_contrast_over_means_by_hand():
+    """The default scores the 3x3 pixels' stage-1 means: (0,0) mean (2,1,1), (1,1) (1,2,1), (3,3) (0,0,0)."""
+    st = contrast_stage1()
+    st = Stage1(4, 4, sample_pixel=st.sample_pixel, sample_value=st.sample_value,
+                mean=np.array([[2.0, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 2, 1]] + [[0, 0, 0]] * 10))
+    img = get_sampler("contrast")(st).reshape(4, 4)
+    # (0, 0): means (2,1,1), (1,2,1): R 1/3 / 0.4, G 1/3 / 0.3, B 0
+    assert img[0, 0] == pytest.approx((1 / 3) / 0.3, rel=1e-12)
+    # (2, 2): means (1,2,1) and (0,0,0) (pixels without samples do not count): G 1 / 0.3
+    assert img[2, 2] == pytest.approx(1 / 0.3, rel=1e-12)
+    # (3, 0): no pixel with samples in its window
+    assert img[0, 3] == 0.0
+
+
+def test_contrast_over_samples_by_hand():
+    s = get_sampler({"type": "contrast", "over": "samples"})(contrast_stage1())
     img = s.reshape(4, 4)  # [y, x]
     # (0, 0): samples of (0,0), (1,1): R max 3 min 1 -> 2/4 = 0.5 / 0.4; G 2, 1 -> 1/3 / 0.3; B 0
     assert img[0, 0] == pytest.approx(max(0.5 / 0.4, (1 / 3) / 0.3), rel=1e-12)
@@ -157,7 +171,7 @@ def test_contrast_by_hand():
     assert img[0, 3] == 0.0 and img[3, 3] == 0.0
     # the 3x3 window does not wrap around the image edge: (3, 1) sees nothing from column 0
     assert img[1, 3] == 0.0
-    t = get_sampler({"type": "contrast", "thresholds": [1.0, 1.0, 1.0]})(contrast_stage1()).reshape(4, 4)
+    t = get_sampler({"type": "contrast", "over": "samples", "thresholds": [1.0, 1.0, 1.0]})(contrast_stage1()).reshape(4, 4)
     assert t[2, 2] == pytest.approx(1.0)
 
 
@@ -379,7 +393,7 @@ def test_registry_errors_name_the_field():
 def test_requirements_union():
     assert requirements([get_sampler("uniform")]) == set()
     need = requirements([get_sampler("contrast"), get_sampler("geometric"), SAMPLERS["covariance_var"]])
-    assert need == {"sample_pixel", "sample_value", "z_min", "z_max", "footprint", "matrices", "psi_var"}
+    assert need == {"sample_pixel", "sample_value", "mean", "z_min", "z_max", "footprint", "matrices", "psi_var"}
     assert requirements([get_sampler("sure")]) >= {"mean", "var", "normal", "albedo_var", "depth_var"}
 
 
@@ -438,3 +452,36 @@ def test_scores_nonnegative_on_random_stage1():
         s = get_sampler(name)(st)
         assert s.shape == (P,) and s.dtype == np.float64 and (s >= 0).all(), name
         assert get_sampler(name).counts(st, 7 * P).sum() == 7 * P
+
+
+# ---------------------------------------------------------------- baselines on a real stage 1
+
+
+@pytest.fixture(scope="module")
+def boxes_stage1():
+    """A real stage 1 on boxes_room (32 x 32) at the paper's baseline setting M_1 = 16."""
+    from reuse_torch.integrators.adaptive import run_stage1
+    from reuse_torch.scene import get_scene
+    from reuse_torch.tracer import Tracer
+
+    scene = get_scene("boxes_room", 32, 32)
+    needs = requirements([get_sampler(n) for n in ("contrast", "entropy", "sure", "geometric")])
+    return run_stage1(scene, Tracer(scene), needs, seed=3, m1=16).stage1
+
+
+def coefficient_of_variation(score: np.ndarray, mask: np.ndarray) -> float:
+    s = score[mask]
+    return float(s.std() / s.mean()) if s.mean() > 0 else 0.0
+
+
+@pytest.mark.parametrize("name", ["contrast", "entropy", "sure", "geometric"])
+def test_baseline_scores_have_real_spread_on_a_real_stage1(boxes_stage1, name):
+    """Each image-space baseline must tell pixels apart on a real stage 1 (not uniform in disguise)."""
+    cv = coefficient_of_variation(get_sampler(name)(boxes_stage1), boxes_stage1.mask)
+    assert cv > 0.1, f"{name}: coefficient of variation {cv:.3g} of its stage-1 scores"
+
+
+def test_contrast_over_indirect_samples_saturates(boxes_stage1):
+    """Why ``over: means`` is the default: per-sample indirect contrast is 1/0.3 almost everywhere."""
+    s = get_sampler({"type": "contrast", "over": "samples"})(boxes_stage1)[boxes_stage1.mask]
+    assert np.mean(np.isclose(s, 1 / 0.3)) > 0.9
