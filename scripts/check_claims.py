@@ -86,7 +86,8 @@ def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
     pick = lambda p: p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]]  # noqa: E731
     abc = np.stack([pick(a), pick(b), pick(c)], axis=1)
     sum_ratio = jackknife(lambda x: math.log((pixel_variance(x[:, 1]) + pixel_variance(x[:, 2])) / pixel_variance(x[:, 0])), abc)
-    lines = [f"Var(b) + Var(c) vs Var(a): {ratio_text(Estimate(-sum_ratio.value, sum_ratio.se, sum_ratio.n))}"]
+    lines = [f"(Var(b) + Var(c)) / Var(a) = {math.exp(sum_ratio.value):.3f} (log {sum_ratio.text()}; "
+             f"claim: 1 within ±25%)"]
     verdicts = [equivalent(sum_ratio)]
     for mp, n_at, dominant in ((16, 128, "V"), (1, 1024, "C")):
         pts = sorted((p for p in ev.points.values() if p.row.get("mp") == str(mp)), key=lambda p: int(p.row["n"]))

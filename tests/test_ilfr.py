@@ -130,17 +130,29 @@ def test_covariance_term_vanishes_without_reuse(cornell16):
     assert r.layers["C"].sum() > 0
 
 
-def test_covariance_term_dominates_at_high_reconstruction_rates(cornell16):
-    """The paper's central claim: V/N^2 falls like 1/N, C/N^2 stays roughly constant."""
+def test_measured_variance_splits_into_a_1_over_n_and_a_constant_term(cornell16):
+    """The paper's central claim on *measured* variance (README, Methods M3 and M12.7), not the model's algebra.
+
+    Per-pixel variance over 6 seeds, mean over pixels, at N = 4, 32, 256 and
+    M_p = 1, 8, fitted by Var(N) = V/N + C. Measured on this scene: the fit is
+    within 8% at every N; at M_p = 1, C is 5x V/256 (covariance dominates at high
+    N) while V/4 is 13x C; C falls about 3x from M_p = 1 to 8.
+    """
+    from reuse_torch.stats import fit_inverse_n
+
     scene, tracer = cornell16
-    def terms(n):
-        rs = [render_ilfr(scene, mp=1, n=n, seed=s, tracer=tracer, variance_maps=True) for s in range(3)]
-        return np.mean([r.layers["V"].mean().item() for r in rs]), np.mean([r.layers["C"].mean().item() for r in rs])
-    v16, c16 = terms(16)
-    v128, c128 = terms(128)
-    assert 5.0 < v16 / v128 < 12.0  # 1/N: 8x
-    assert 0.75 < c16 / c128 < 1.33
-    assert c128 > 3 * v128
+    ns = [4, 32, 256]
+    fits = {}
+    for mp in (1, 8):
+        var = [np.stack([render_ilfr(scene, mp=mp, n=n, seed=s, tracer=tracer).layers["indirect"].numpy()
+                         for s in range(6)]).var(0, ddof=1).mean() for n in ns]
+        v, c = fit_inverse_n(ns, var)
+        assert all(abs((v / n + c) / x - 1) < 0.25 for n, x in zip(ns, var)), (mp, var, v, c)
+        fits[mp] = (v, c)
+    (v1, c1), (v8, c8) = fits[1], fits[8]
+    assert c1 > 2 * v1 / 256  # covariance term dominates at a high reconstruction rate
+    assert v1 / 4 > 3 * c1 and v8 / 4 > 3 * c8  # variance term dominates at a low one
+    assert c8 < c1 / 1.5  # more cached samples per pixel: less shared noise
 
 
 def test_predicted_variance_matches_empirical_variance(cornell16):
@@ -226,7 +238,9 @@ def test_nonfinite_indirect_samples_are_zeroed_and_counted(cornell16, monkeypatc
 
 def test_recursive_filtering_counts_gather_rays_that_leave_the_scene(cornell16):
     """Open Cornell box: ~17 % of gather rays escape; dropping them instead of counting L~ = 0
-    brightened psi by ~8 %. Filtered and unfiltered indirect light must agree closely."""
+    brightened psi by ~8 %, so the mean level must stay within 3 %. This is not a claim that filtering is
+    unbiased: it blurs psi across disks (a local bias the paper's Fig. 6 names); check_claims measures that
+    bias per pixel as bias^2 against the reference (README, Method M12.6)."""
     scene, tracer = cornell16
     plain = render_ilfr(scene, mp=16, n=32, seed=1, tracer=tracer).layers["indirect"].mean().item()
     filt = render_ilfr(scene, mp=16, n=32, seed=1, tracer=tracer, recursive_passes=1).layers["indirect"].mean().item()
