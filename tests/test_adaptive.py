@@ -168,3 +168,16 @@ def test_covariance_var_sampler_runs_in_rounds(cornell32):
     one = render_adaptive(scene, "covariance_var", seed=0, m1=1, mbar2=2, n1=8, n2=8, rounds=1, tracer=tracer)
     assert one.metadata["samples_spent"] == m["samples_spent"] and one.metadata["round_score_change"] == []
     assert not np.array_equal(one.layers["allocation"].numpy(), r.layers["allocation"].numpy())
+
+
+def test_fallback_pixels_get_the_top_heuristic():
+    """A pixel with no supported stage-1 ray has H_p = 0 by construction (A^2 = B); it must still get samples."""
+    from reuse_torch.integrators.adaptive import fallback_heuristic
+
+    h = np.array([0.0, 2.0, 5.0, 0.0, 1.0])
+    fallback = np.array([True, False, False, True, False])
+    mask = np.array([True, True, True, False, True])  # pixel 3 needs no indirect light
+    out = fallback_heuristic(h, fallback, mask)
+    assert out.tolist() == [5.0, 2.0, 5.0, 0.0, 1.0]
+    assert fallback_heuristic(h, np.zeros(5, bool), mask) is h
+    assert fallback_heuristic(np.zeros(2), np.array([True, False]), np.ones(2, bool)).tolist() == [1.0, 0.0]

@@ -117,7 +117,7 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
     if needs & {"z_min", "z_max", "footprint"}:
         f.update(second_hit_distances(scene, s, P))
     if rec is not None:
-        f["heuristic"] = rec.terms.heuristic
+        f["heuristic"] = fallback_heuristic(rec.terms.heuristic, rec.fallback_mask, mask)
         f["matrices"] = rec.matrices
         f["psi"] = s.psi
     if "psi_var" in needs:
@@ -126,6 +126,23 @@ def build_stage1(scene: Scene, samples: IndirectSamples, mask: np.ndarray, needs
     if oracle_variance is not None:
         f["oracle_variance"] = oracle_variance
     return Stage1(cam.width, cam.height, **f)
+
+
+def fallback_heuristic(heuristic: np.ndarray, fallback: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """H_p [P] with the fallback pixels scored as the most reused ones (README, Method M7, fallback pixels).
+
+    A pixel none of whose N_1 rays found a disk falls back to its own pass-1
+    samples (M6, step 6): its row has A^2 = B, so H_p = 0 and the covariance
+    sampler would never give it a sample, although it is the pixel reuse
+    could not reach at all (a gap, a contact). It gets the largest H_p of the
+    masked pixels instead; ``fallback`` [P] bool, ``mask`` [P] bool.
+    """
+    fb = fallback & mask
+    if not fb.any():
+        return heuristic
+    rest = heuristic[mask & ~fallback]
+    top = float(rest.max()) if rest.size and rest.max() > 0 else 1.0
+    return np.where(fb, top, heuristic)
 
 
 def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fraction: float = 0.05) -> dict:
