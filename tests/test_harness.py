@@ -266,7 +266,7 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     cfg = write_config(tmp_path / "small.yaml", doc)
     cmd = [sys.executable, "-m", "reuse_torch.cli", "run", str(cfg), "--out", str(tmp_path / "r"), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300  # generous: a loaded machine may take long to finish the first two runs
+    deadline = time.time() + 300  # generous on a loaded machine: waits for the workers to start
     kids: list[int] = []
     while time.time() < deadline and proc.poll() is None and len(kids) < 3:  # 2 workers + the resource tracker
         time.sleep(0.1)
