@@ -129,6 +129,51 @@ class ReuseMatrices:
         """Var[I_p] [P, 3] = (V_p + C_p) / N_s^2 (eq. 3), conditioned on the weights."""
         return self.pixel_terms(np.zeros((self.num_samples, 3)), s2).predicted_variance(self.n_support)
 
+    def grouped(self, group_ptr: np.ndarray, members: np.ndarray) -> "ReuseMatrices":
+        """Rows summed in groups: row g sums rows members[group_ptr[g]:group_ptr[g+1]] (A, B, B_lum, N_s).
+
+        README, Method M8, eqs. (M8.8)-(M8.10): with a filter window Omega as a
+        group, the grouped row's A is sum_{p in Omega} w_{p,k} and its B is
+        sum_{p in Omega} w_{p,k}^2, so :meth:`heuristic` gives H_Omega and
+        :meth:`variance_terms` gives (V_Omega, C_Omega). Entries of a group are
+        merged by column after a stable sort (a fixed order of additions).
+        """
+        group_ptr = np.ascontiguousarray(group_ptr, np.int64)
+        members = np.ascontiguousarray(members, np.int64)
+        G = len(group_ptr) - 1
+        out_len = np.zeros(G, np.int64)
+        _group_count(group_ptr, members, self.start, self.length, self.col, out_len)
+        start = np.zeros(G, np.int64)
+        np.cumsum(out_len[:-1], out=start[1:])
+        E = int(out_len.sum())
+        col, A, B, B_lum, ns = np.zeros(E, np.int64), np.zeros((E, 3)), np.zeros((E, 3)), np.zeros(E), np.zeros(G)
+        _group_fill(group_ptr, members, self.start, self.length, self.col, self.A, self.B, self.B_lum, self.n_support,
+                    start, col, A, B, B_lum, ns)
+        return ReuseMatrices(self.num_samples, start, out_len, col, A, B, B_lum, ns)
+
+    def grouped_terms(self, group_ptr: np.ndarray, members: np.ndarray, s2: np.ndarray | None = None,
+                      entries_per_chunk: int = 1 << 22) -> "PixelTerms":
+        """:meth:`pixel_terms` of :meth:`grouped`, a block of groups at a time (bounded memory).
+
+        Per group: H (the window heuristic H_Omega) and, given s2 [M, 3], V and C
+        (V_Omega, C_Omega); ``indirect`` is the group's mean of psi = 0 (unused).
+        """
+        G = len(group_ptr) - 1
+        out = PixelTerms.empty(G, s2 is not None)
+        work = np.zeros(len(members) + 1, np.int64)
+        np.cumsum(self.length[members], out=work[1:])
+        cost = work[group_ptr]  # entries read by groups 0..g-1
+        g0 = 0
+        while g0 < G:
+            g1 = int(np.searchsorted(cost, cost[g0] + entries_per_chunk, side="right")) - 1
+            g1 = min(max(g1, g0 + 1), G)
+            lo, hi = group_ptr[g0], group_ptr[g1]
+            block = self.grouped(group_ptr[g0 : g1 + 1] - lo, members[lo:hi])
+            psi = np.zeros((self.num_samples, 3))
+            out.assign(slice(g0, g1), block.pixel_terms(psi, s2))
+            g0 = g1
+        return out
+
     @staticmethod
     def concat(parts: list["ReuseMatrices"], num_samples: int) -> "ReuseMatrices":
         """Stack row blocks (consecutive pixel ranges) into one matrix."""
@@ -186,6 +231,63 @@ def _row_terms(start, length, col, A, B, B_lum, n_support, psi, s2, indirect, he
         if ns > 0:
             indirect[p, 0], indirect[p, 1], indirect[p, 2] = acc0 / ns, acc1 / ns, acc2 / ns
         heuristic[p] = h
+
+
+@numba.njit(cache=True, parallel=True)
+def _group_count(group_ptr, members, start, length, col, out_len):
+    """Per group: the number of distinct columns over its member rows."""
+    for g in numba.prange(len(group_ptr) - 1):
+        n = 0
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            n += length[members[i]]
+        buf = np.empty(n, np.int64)
+        n = 0
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            p = members[i]
+            for e in range(start[p], start[p] + length[p]):
+                buf[n] = col[e]
+                n += 1
+        buf.sort()
+        u = 0
+        for t in range(n):
+            if t == 0 or buf[t] != buf[t - 1]:
+                u += 1
+        out_len[g] = u
+
+
+@numba.njit(cache=True, parallel=True)
+def _group_fill(group_ptr, members, start, length, col, A, B, B_lum, n_support,
+                out_start, out_col, out_a, out_b, out_bl, out_ns):
+    """Per group: its member rows' entries merged by column (stable sort), A, B, B_lum and N_s summed."""
+    for g in numba.prange(len(group_ptr) - 1):
+        n = 0
+        ns = 0.0
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            n += length[members[i]]
+            ns += n_support[members[i]]
+        out_ns[g] = ns
+        ent = np.empty(n, np.int64)
+        key = np.empty(n, np.int64)
+        n = 0
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            p = members[i]
+            for e in range(start[p], start[p] + length[p]):
+                ent[n] = e
+                key[n] = col[e]
+                n += 1
+        order = np.argsort(key, kind="mergesort")
+        o = out_start[g] - 1
+        last = -1
+        for t in range(n):
+            e = ent[order[t]]
+            if col[e] != last:
+                o += 1
+                last = col[e]
+                out_col[o] = last
+            for c in range(3):
+                out_a[o, c] += A[e, c]
+                out_b[o, c] += B[e, c]
+            out_bl[o] += B_lum[e]
 
 
 @numba.njit(cache=True, parallel=True)
