@@ -23,4 +23,4 @@ runs:
     m1: 1
     mbar2: 0.5
     radius: 5
-quick: {seeds: 16, resolution: [64, 64], paths: 16, reference: {spp: 2048}}
+quick: {seeds: 16, resolution: [64, 64], paths: 4, reference: {spp: 2048}}

@@ -248,7 +248,7 @@ def test_converges_to_the_path_tracer_as_the_window_shrinks_and_samples_grow(cor
     ref = render_path(scene, 1024, seed=100, tracer=tracer).layers["indirect"].numpy()
     errs = []
     for radius, paths in ((4, 1), (2, 4), (1, 16), (0, 64)):
-        ind = np.mean([render_aaf(scene, seed=s, tracer=tracer, mode="fixed", radius=radius, paths=paths)
+        ind = np.mean([render_aaf(scene, seed=s, tracer=tracer, mode="fixed", radius=radius, paths=paths, direct_spp=1)
                        .layers["indirect"].numpy() for s in range(2)], 0)
         errs.append(float(np.sqrt(np.mean((ind - ref) ** 2))))
     assert all(b < a for a, b in zip(errs, errs[1:])), errs

@@ -6,7 +6,7 @@ seed paper's fixed-window setting (Sect. 4.5, Fig. 7).
 
 - Pass 1 (:func:`gbuffer`): one jittered camera ray per pixel; the primary
   hit, its normal, albedo and distance; direct light by the path tracer's
-  NEE + MIS (never filtered); 16 stratified cosine probe rays giving
+  NEE + MIS over ``direct_spp`` camera rays (never filtered); 16 stratified cosine probe rays giving
   z_min, z_max; the pixel footprint d.
 - Window radius and paths per cached sample (:func:`mehta_radius`,
   :func:`mehta_paths`, eqs. M8.1 and M8.3), or fixed values.
@@ -32,7 +32,7 @@ import torch
 from pydantic import Field
 
 from .. import rng
-from ..film import Render, image_layers, zero_nonfinite
+from ..film import Render, image_layers, pixel_chunks, sum_samples, zero_nonfinite
 from ..params import Count, Parameters
 from ..progress import NO_PROGRESS, Progress, as_progress
 from ..reuse.aaf_filter import R_MAX, FilterGeometry, filter_matrix, filter_separable, pick_table, tap_weights, \
@@ -67,6 +67,7 @@ class AafFilterParams(Parameters):
     paths: Optional[Count] = Field(None, description="paths per cached sample, null: Mehta's S_c = ceil(sqrt(n_c))^2")
     z_floor: float = Field(0.05, gt=0.0, le=1.0, description="z_min floor, as a fraction of the scene diagonal")
     rr_depth: Count = Field(5, description="first vertex of Russian roulette in the indirect paths")
+    direct_spp: Count = Field(16, description="camera rays per pixel for the direct light (NEE + MIS, unfiltered)")
 
     def constants(self) -> tuple[float, float]:
         """(c, mu): the explicit values, else the preset's."""
@@ -105,24 +106,32 @@ class GBuffer:
     nonfinite: int = 0
 
 
-def gbuffer(scene: Scene, tracer: Tracer, seed: int, z_floor: float = 0.05) -> GBuffer:
+def gbuffer(scene: Scene, tracer: Tracer, seed: int, z_floor: float = 0.05, direct_spp: int = 1) -> GBuffer:
     """Pass 1 (README, Method M8): one jittered camera ray per pixel, NEE + MIS direct light, 16 probe rays.
 
-    Streams: (seed, PASS_AAF, 1) at counter p (dims 0-1 jitter, 2.. the
-    direct light); probes (seed, PASS_AAF, 2) at counter 16 p + j. z_min =
-    max(z_floor diag, min t_j) and z_max = max t_j over probes that hit; where
-    none hit, z_min = z_max = diag.
+    The direct light D is the mean over ``direct_spp`` jittered camera rays
+    (the first is the G-buffer's ray), each with the path tracer's NEE + MIS
+    at its primary hit, on stream (seed, PASS_AAF, 1) at counter
+    p * direct_spp + i (dims 0-1 jitter, 2.. the direct light). Probes:
+    (seed, PASS_AAF, 2) at counter 16 p + j. z_min = max(z_floor diag, min t_j)
+    and z_max = max t_j over probes that hit; where none hit, z_min = z_max = diag.
     """
     cam = scene.camera
-    P = cam.num_pixels
+    P, K = cam.num_pixels, direct_spp
     key = rng.stream_key(seed, rng.PASS_AAF, 1)
+    light, bad = torch.zeros(P, 3, dtype=torch.float64), 0
+    for pixels in pixel_chunks(P, K, 1 << 17):
+        pix = pixels.repeat_interleave(K)
+        sid = pix * K + torch.arange(K).repeat(len(pixels))
+        o, d = cam.generate_rays(pix, rng.uniform(key, sid, 0, 2))
+        L = path_radiance(scene, tracer, o, d, key, sid, dim0=2, max_depth=2, estimator="mis")
+        v = L.emitted + L.direct
+        ok, b = zero_nonfinite(v)
+        bad += b
+        light[pixels] = sum_samples(torch.where(ok[:, None], v, 0.0).reshape(len(pixels), K, 3)) / K
     pix = torch.arange(P)
-    o, d = cam.generate_rays(pix, rng.uniform(key, pix, 0, 2))
+    o, d = cam.generate_rays(pix, rng.uniform(key, pix * K, 0, 2))
     prim = tracer.intersect(o, d)
-    L = path_radiance(scene, tracer, o, d, key, pix, dim0=2, max_depth=2, estimator="mis", first_hits=prim)
-    light = L.emitted + L.direct
-    ok, bad = zero_nonfinite(light)
-    light = torch.where(ok[:, None], light, 0.0)
     n = torch.where(((prim.normal * d).sum(1) < 0)[:, None], prim.normal, -prim.normal)
     rho = torch.where(prim.mask[:, None], scene.albedo()[prim.prim.clamp_min(0)], 0.0)
     hit = prim.mask & (rho.amax(1) > 0)
@@ -330,7 +339,7 @@ class Aaf(Method):
     summary = "axis-aligned filtering of indirect light (Mehta et al. 2013): cached samples filtered in two 1-D passes"
     Params = AafParams
     rate_keys = ("mode", "mp", "radius", "paths")
-    preview = {"paths": 1, "radius": 1}
+    preview = {"paths": 1, "radius": 1, "direct_spp": 1}
 
     def render(self, scene: Scene, tracer: Tracer, seed: int, params: AafParams,
                progress: Progress = NO_PROGRESS) -> Render:
@@ -339,7 +348,7 @@ class Aaf(Method):
         p = params
         c, mu = p.constants()
         t0 = time.perf_counter()
-        gb = gbuffer(scene, tracer, seed, p.z_floor)
+        gb = gbuffer(scene, tracer, seed, p.z_floor, p.direct_spp)
         radius = (mehta_radius(gb.z_min, gb.footprint, mu, p.O) if p.mode == "mehta"
                   else np.full(len(gb.hit), p.radius, np.int64))
         paths = (mehta_paths(gb.z_min, gb.z_max, gb.footprint, c, mu, p.O) if p.paths is None

@@ -83,7 +83,7 @@ class AafBackend:
 
     def gbuffer(self, scene: Scene, tracer: Tracer) -> GBuffer:
         if self._gb is None:
-            self._gb = gbuffer(scene, tracer, self.seed, self.params.z_floor)
+            self._gb = gbuffer(scene, tracer, self.seed, self.params.z_floor, self.params.direct_spp)
         return self._gb
 
     def radius(self, gb: GBuffer) -> np.ndarray:
@@ -161,7 +161,7 @@ class AafAdaptive(Method):
     summary = "covariance-guided AAF (seed paper Sect. 4.5): a sampler's stage-1 scores allocate extra cached samples"
     Params = AafAdaptiveParams
     rate_keys = ("m1", "mbar2", "radius", "paths")
-    preview = {"paths": 1, "radius": 1, "mbar2": 1.0, "rounds": 1, "cap": None, "floor": 0}
+    preview = {"paths": 1, "radius": 1, "direct_spp": 1, "mbar2": 1.0, "rounds": 1, "cap": None, "floor": 0}
 
     def render(self, scene: Scene, tracer: Tracer, seed: int, params: AafAdaptiveParams,
                progress: Progress = NO_PROGRESS) -> Render:

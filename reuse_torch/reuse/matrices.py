@@ -135,20 +135,20 @@ class ReuseMatrices:
         README, Method M8, eqs. (M8.8)-(M8.10): with a filter window Omega as a
         group, the grouped row's A is sum_{p in Omega} w_{p,k} and its B is
         sum_{p in Omega} w_{p,k}^2, so :meth:`heuristic` gives H_Omega and
-        :meth:`variance_terms` gives (V_Omega, C_Omega). Entries of a group are
-        merged by column after a stable sort (a fixed order of additions).
+        :meth:`variance_terms` gives (V_Omega, C_Omega). Rows must be sorted by
+        column (as every constructor here makes them); sums run in a fixed order.
         """
         group_ptr = np.ascontiguousarray(group_ptr, np.int64)
         members = np.ascontiguousarray(members, np.int64)
         G = len(group_ptr) - 1
+        bound = np.zeros(len(members) + 1, np.int64)  # each group's slot: the sum of its members' lengths
+        np.cumsum(self.length[members], out=bound[1:])
+        start = np.ascontiguousarray(bound[group_ptr[:-1]])
+        E = int(bound[-1])
         out_len = np.zeros(G, np.int64)
-        _group_count(group_ptr, members, self.start, self.length, self.col, out_len)
-        start = np.zeros(G, np.int64)
-        np.cumsum(out_len[:-1], out=start[1:])
-        E = int(out_len.sum())
         col, A, B, B_lum, ns = np.zeros(E, np.int64), np.zeros((E, 3)), np.zeros((E, 3)), np.zeros(E), np.zeros(G)
-        _group_fill(group_ptr, members, self.start, self.length, self.col, self.A, self.B, self.B_lum, self.n_support,
-                    start, col, A, B, B_lum, ns)
+        _group_rows(group_ptr, members, self.start, self.length, self.col, self.A, self.B, self.B_lum, self.n_support,
+                    start, out_len, col, A, B, B_lum, ns)
         return ReuseMatrices(self.num_samples, start, out_len, col, A, B, B_lum, ns)
 
     def grouped_terms(self, group_ptr: np.ndarray, members: np.ndarray, s2: np.ndarray | None = None,
@@ -234,60 +234,51 @@ def _row_terms(start, length, col, A, B, B_lum, n_support, psi, s2, indirect, he
 
 
 @numba.njit(cache=True, parallel=True)
-def _group_count(group_ptr, members, start, length, col, out_len):
-    """Per group: the number of distinct columns over its member rows."""
-    for g in numba.prange(len(group_ptr) - 1):
-        n = 0
-        for i in range(group_ptr[g], group_ptr[g + 1]):
-            n += length[members[i]]
-        buf = np.empty(n, np.int64)
-        n = 0
-        for i in range(group_ptr[g], group_ptr[g + 1]):
-            p = members[i]
-            for e in range(start[p], start[p] + length[p]):
-                buf[n] = col[e]
-                n += 1
-        buf.sort()
-        u = 0
-        for t in range(n):
-            if t == 0 or buf[t] != buf[t - 1]:
-                u += 1
-        out_len[g] = u
+def _group_rows(group_ptr, members, start, length, col, A, B, B_lum, n_support,
+                out_start, out_len, out_col, out_a, out_b, out_bl, out_ns):
+    """Per group: its member rows' entries merged by column, A, B, B_lum and N_s summed.
 
-
-@numba.njit(cache=True, parallel=True)
-def _group_fill(group_ptr, members, start, length, col, A, B, B_lum, n_support,
-                out_start, out_col, out_a, out_b, out_bl, out_ns):
-    """Per group: its member rows' entries merged by column (stable sort), A, B, B_lum and N_s summed."""
+    Sums go into a dense scratch over the group's column range, in a fixed
+    order (members in order, then their entries), and are written out in
+    column order. Group g writes from out_start[g] into a slot sized by the
+    sum of its members' lengths (the unused rest stays empty, as in
+    :func:`aggregate_pixels`).
+    """
     for g in numba.prange(len(group_ptr) - 1):
-        n = 0
+        lo, hi = np.int64(1) << 62, np.int64(-1)
         ns = 0.0
         for i in range(group_ptr[g], group_ptr[g + 1]):
-            n += length[members[i]]
-            ns += n_support[members[i]]
+            p = members[i]
+            ns += n_support[p]
+            if length[p] > 0:
+                lo = min(lo, col[start[p]])
+                hi = max(hi, col[start[p] + length[p] - 1])  # rows are sorted by column
         out_ns[g] = ns
-        ent = np.empty(n, np.int64)
-        key = np.empty(n, np.int64)
-        n = 0
+        if hi < lo:
+            out_len[g] = 0
+            continue
+        span = hi - lo + 1
+        acc = np.zeros((span, 7))
+        seen = np.zeros(span, np.bool_)
         for i in range(group_ptr[g], group_ptr[g + 1]):
             p = members[i]
             for e in range(start[p], start[p] + length[p]):
-                ent[n] = e
-                key[n] = col[e]
-                n += 1
-        order = np.argsort(key, kind="mergesort")
-        o = out_start[g] - 1
-        last = -1
-        for t in range(n):
-            e = ent[order[t]]
-            if col[e] != last:
+                j = col[e] - lo
+                seen[j] = True
+                for c in range(3):
+                    acc[j, c] += A[e, c]
+                    acc[j, 3 + c] += B[e, c]
+                acc[j, 6] += B_lum[e]
+        o = out_start[g]
+        for j in range(span):
+            if seen[j]:
+                out_col[o] = lo + j
+                for c in range(3):
+                    out_a[o, c] = acc[j, c]
+                    out_b[o, c] = acc[j, 3 + c]
+                out_bl[o] = acc[j, 6]
                 o += 1
-                last = col[e]
-                out_col[o] = last
-            for c in range(3):
-                out_a[o, c] += A[e, c]
-                out_b[o, c] += B[e, c]
-            out_bl[o] += B_lum[e]
+        out_len[g] = o - out_start[g]
 
 
 @numba.njit(cache=True, parallel=True)
