@@ -38,7 +38,7 @@ def points(exp_dir: Path) -> dict[str, dict]:
         layers, _ = read_exr(exp_dir / "images" / f"{pid}.exr")
         var_key = "indirect_variance" if "indirect_variance" in layers else "variance"
         out[pid] = {
-            "row": rs[0], "n": len(rs), "rmse": rmse.mean(), "rmse_se": rmse.std(ddof=1) / math.sqrt(len(rs)) if len(rs) > 1 else math.nan,
+            "row": rs[0], "rows": rs, "dir": exp_dir, "n": len(rs), "rmse": rmse.mean(), "rmse_se": rmse.std(ddof=1) / math.sqrt(len(rs)) if len(rs) > 1 else math.nan,
             "time": np.mean([float(r["time_s"]) for r in rs]), "samples": np.mean([float(r["samples_spent"]) for r in rs]),
             "var": float(layers[var_key].mean()) if var_key in layers else math.nan,
             "V": float(layers["V"].mean()) if "V" in layers else math.nan,
@@ -107,12 +107,78 @@ def fig6(pts) -> list[str]:
             f"variance plain {plain['var']:.3g}, recursive {rf['var']:.3g}", "held" if held else "not held"]
 
 
+def paired(a: dict, b: dict, key: str = "rmse_indirect") -> tuple[float, float, float, int]:
+    """Paired difference a - b of ``key`` over the seeds both points ran: (dbar, se_d, z, n) (README, Method M12)."""
+    ea = {r["seed"]: float(r[key]) for r in a["rows"]}
+    eb = {r["seed"]: float(r[key]) for r in b["rows"]}
+    d = np.array([ea[s] - eb[s] for s in sorted(set(ea) & set(eb), key=int)])
+    if len(d) < 2:
+        return math.nan, math.nan, math.nan, len(d)
+    se = d.std(ddof=1) / math.sqrt(len(d))
+    return float(d.mean()), float(se), float(d.mean() / se) if se > 0 else math.nan, len(d)
+
+
+def window_errors(p: dict, radius: int) -> dict[str, float]:
+    """seed -> RMSE of the (2R+1)^2 window means of the run's indirect layer against the reference's (runs/*.exr)."""
+    import json
+
+    import torch
+
+    exp_dir = p["dir"]
+    ref_file = json.loads((exp_dir / "report.json").read_text())["reference"]["file"]
+    ref_path = next((c for c in (Path(ref_file), exp_dir / ref_file, exp_dir.parent / ref_file) if c.exists()), None)
+    if ref_path is None:
+        raise ValueError(f"reference {ref_file} not found")
+
+    def means(a):
+        t = torch.from_numpy(np.ascontiguousarray(a, np.float64)).permute(2, 0, 1)[None]
+        return torch.nn.functional.avg_pool2d(t, 2 * radius + 1, 1, radius, count_include_pad=False)[0].numpy()
+
+    ref = means(read_exr(ref_path)[0]["indirect"])
+    out = {}
+    for r in p["rows"]:
+        f = exp_dir / "runs" / f"{r['run_id']}.exr"
+        if f.exists():
+            out[r["seed"]] = float(np.sqrt(np.mean((means(read_exr(f)[0]["indirect"]) - ref) ** 2)))
+    return out
+
+
+def fig7(pts) -> list[str]:
+    """AAF: covariance-guided (M_1 = 1, Mbar_2 = 0.5) against uniform M_p = 1, 1.5, 2.8, paired over seeds."""
+    ad = find(pts, method="aaf_adaptive", sampler="covariance")
+    by_mp = {float(p["row"]["mp"]): p for p in pts.values() if p["row"]["method"] == "aaf"}
+    uni = {mp: by_mp[float(mp)] for mp in ("1", "1.5", "2.8")}
+    parts, z_eq = [], math.nan
+    for mp, u in uni.items():
+        dbar, se, z, n = paired(ad, u)
+        parts.append(f"vs M_p={mp}: {u['rmse']:.5f}, d = {dbar:+.2e} +- {se:.1e} (z {z:+.1f}, {n} seeds)")
+        if mp == "1.5":
+            z_eq = z
+    text = f"rmse_indirect adaptive {ad['rmse']:.5f}; " + "; ".join(parts)
+    text += f"; time adaptive {ad['time']:.2f} s, uniform 2.8 {uni['2.8']['time']:.2f} s"
+    try:  # the window-mean error: what random picks can lower (the per-pixel variance is allocation-free)
+        radius = int(ad["row"]["radius"])
+        wa = window_errors(ad, radius)
+        for mp in ("1.5", "2.8"):
+            wu = window_errors(uni[mp], radius)
+            d = np.array([wa[s] - wu[s] for s in sorted(set(wa) & set(wu), key=int)])
+            if len(d) > 1:
+                text += (f"; window-mean RMSE vs M_p={mp}: d = {d.mean():+.2e} +- {d.std(ddof=1) / math.sqrt(len(d)):.1e}"
+                         f" (z {d.mean() / (d.std(ddof=1) / math.sqrt(len(d))):+.1f})")
+    except (OSError, KeyError, ValueError) as e:
+        text += f"; window-mean RMSE not available ({e})"
+    if not abs(z_eq) >= 2:
+        return [text, "not resolved (paired |z| < 2 at equal samples)"]
+    return [text, "held" if z_eq < 0 else "not held"]
+
+
 CLAIMS = {
     "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
     "fig4_m1_sweep": ("Fig. 4: time grows with M_1; variance not monotone, differs little", fig4),
     "fig5_samplers": ("Fig. 5: RMSE order of the samplers at equal budget", fig5),
     "fig6_recursive": ("Fig. 6: adaptive alone lowest RMSE; recursive filtering smooths but adds bias", fig6),
+    "fig7_aaf": ("Fig. 7: covariance-guided AAF below uniform AAF (M_p = 1, 1.5, 2.8) in RMSE", fig7),
 }
 
 

@@ -263,3 +263,40 @@ def test_same_seed_same_image_and_cached_samples_per_pixel(cornell_small):
     assert all(torch.equal(a.layers[k], b.layers[k]) for k in a.layers)
     assert not torch.equal(a.image, c.image)
     assert a.metadata["cached_samples"] == round(1.5 * int((a.layers["allocation"] > 0).sum()))
+
+
+def window_means(a: np.ndarray, r: int) -> np.ndarray:
+    """[H, W, 3] means over the (2r+1)^2 window of every pixel (clipped at the borders)."""
+    t = torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None]
+    out = torch.nn.functional.avg_pool2d(t, 2 * r + 1, stride=1, padding=r, count_include_pad=False)
+    return out[0].permute(1, 2, 0).numpy()
+
+
+@pytest.mark.slow
+def test_covariance_adaptive_beats_uniform_at_equal_cached_samples():
+    """Paired over 16 seeds on boxes_room 48x48, M = 1.5 P cached samples both: uniform (ordered dither) against
+    covariance-guided (M_1 = 1, Mbar_2 = 0.5 by H_Omega).
+
+    Random picks leave each pixel's own variance unchanged by the allocation
+    (a pixel reads every tap pixel once, and one of K iid samples has the
+    variance of one), so the per-pixel RMSE cannot tell them apart: what the
+    scheme lowers is C_Omega, the correlated error of a window. The test
+    measures it as the RMSE of (2R+1)^2 window means against the reference's,
+    and asks the paired difference adaptive - uniform to be below 0 by 2 s.e.
+    """
+    from reuse_torch.integrators import render_aaf_adaptive
+    from reuse_torch.scene import builtin_scene
+    from reuse_torch.tracer import Tracer
+
+    scene = builtin_scene("boxes_room", 48, 48)
+    tracer = Tracer(scene)
+    r = 5
+    ref = window_means(render_path(scene, 2048, seed=1000, tracer=tracer).layers["indirect"].numpy(), r)
+    d = []
+    for s in range(16):
+        common = dict(seed=s, tracer=tracer, radius=r, paths=4, direct_spp=1)
+        u = render_aaf(scene, mode="fixed", mp=1.5, **common).layers["indirect"].numpy()
+        a = render_aaf_adaptive(scene, "covariance", m1=1, mbar2=0.5, **common).layers["indirect"].numpy()
+        d.append(np.sqrt(np.mean((window_means(a, r) - ref) ** 2)) - np.sqrt(np.mean((window_means(u, r) - ref) ** 2)))
+    z = np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d)))
+    assert z < -2, (np.mean(d), z)

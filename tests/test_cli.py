@@ -77,7 +77,7 @@ def test_method_help_lists_that_methods_flags_with_defaults(capsys):
 
 @pytest.mark.parametrize("argv, needle", [
     (["--method", "ilfr", "--spp", "999"], "--spp is a parameter of method path, not of ilfr"),
-    (["--method", "path", "--mbar2", "3"], "--mbar2 is a parameter of method adaptive, not of path"),
+    (["--method", "path", "--mbar2", "3"], "--mbar2 is a parameter of method aaf_adaptive, adaptive, not of path"),
     (["--method", "ilfr", "--max-depth", "1"], "--max-depth is a parameter of method path"),
     (["--method", "path", "--bogus", "1"], "unrecognized arguments: --bogus"),
 ])
