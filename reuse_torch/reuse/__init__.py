@@ -9,7 +9,9 @@ One concept per module, each importing only those above it in this list:
 - :mod:`.samples`: the pass-1 samples (:class:`~.samples.IndirectSamples`);
 - :mod:`.disks`: samples + radii + BVH (:class:`~.disks.Disks`);
 - :mod:`.matrices`: the pixel reuse matrices A, B, the image A psi / N_s and the
-  variance split (README, Methods M2-M4).
+  variance split (README, Methods M2-M4), rows grouped over windows (M8);
+- :mod:`.aaf_filter`: the AAF filter's tap weights, random picks, the separable
+  image and the filter as reuse matrices (README, Method M8).
 
 Array types at the seams. The geometric core is numba over numpy: every
 function of :mod:`.bvh`, :mod:`.disk_query` and :mod:`.radii` takes numpy

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 
@@ -88,26 +89,53 @@ def tap_weights(g: FilterGeometry, axis: int) -> torch.Tensor:
     either has no hit, if angle(n_c, n_t) >= 5 deg, or if |p_c - p_t| >= z_min(c);
     otherwise g = exp(-2 s) for s = mu^2 O'^2 r_perp^2 <= 2, with
     O' = O (1 + 50 angle) / z_min(c). A centre whose weights sum to <= 1e-4
-    keeps its input (weight 1 on itself).
+    keeps its input (weight 1 on itself). One numba kernel over the pixels
+    (a stencil: 30x faster than the same arithmetic as whole-image torch ops on 2 busy cores).
     """
     R = g.r_max
-    cols = []
-    zmin = torch.where(g.hit, g.z_min, 1.0)
-    for o in range(-R, R + 1):
-        t, inside = neighbour(g.width, g.height, axis, o)
-        delta = g.position[t] - g.position
-        dist2 = (delta * delta).sum(1)
-        along = (delta * g.normal).sum(1)
-        angle = torch.acos((g.normal * g.normal[t]).sum(1).clamp(-1.0, 1.0))
-        ok = inside & (abs(o) <= g.radius) & g.hit & g.hit[t] & (angle < MAX_ANGLE) & (dist2 < zmin**2)
-        r_perp2 = (dist2 - along**2).clamp_min(0.0)
-        s = g.mu**2 * (g.O * (1.0 + 50.0 * angle) / zmin) ** 2 * r_perp2
-        cols.append(torch.where(ok & (s <= 2.0), torch.exp(-2.0 * s), 0.0))
-    w = torch.stack(cols, 1)
-    total = w.sum(1, keepdim=True)
-    keep = torch.zeros_like(w)
-    keep[:, R] = 1.0
-    return torch.where(total > WEIGHT_FLOOR, w / torch.where(total > WEIGHT_FLOOR, total, 1.0), keep)
+    out = np.zeros((g.num_pixels, 2 * R + 1))
+    f64 = lambda a: np.ascontiguousarray(a.numpy(), np.float64)  # noqa: E731
+    _tap_kernel(g.width, g.height, axis, R, f64(g.position), f64(g.normal), np.ascontiguousarray(g.hit.numpy()),
+                f64(g.z_min), np.ascontiguousarray(g.radius.numpy(), np.int64), float(g.mu), float(g.O),
+                MAX_ANGLE, WEIGHT_FLOOR, out)
+    return torch.from_numpy(out)
+
+
+@numba.njit(cache=True, parallel=True)
+def _tap_kernel(width, height, axis, R, pos, nrm, hit, zmin, radius, mu, O, max_angle, floor, out):
+    """out[c, i]: the weight of tap offset i - R of centre c (see :func:`tap_weights`)."""
+    for c in numba.prange(width * height):
+        x, y = c % width, c // width
+        total = 0.0
+        if hit[c]:
+            z = zmin[c]
+            for i in range(2 * R + 1):
+                o = i - R
+                xx, yy = (x + o, y) if axis == 0 else (x, y + o)
+                if abs(o) > radius[c] or xx < 0 or xx >= width or yy < 0 or yy >= height:
+                    continue
+                t = yy * width + xx
+                if not hit[t]:
+                    continue
+                dot = nrm[c, 0] * nrm[t, 0] + nrm[c, 1] * nrm[t, 1] + nrm[c, 2] * nrm[t, 2]
+                angle = math.acos(min(1.0, max(-1.0, dot)))
+                d0, d1, d2 = pos[t, 0] - pos[c, 0], pos[t, 1] - pos[c, 1], pos[t, 2] - pos[c, 2]
+                dist2 = d0 * d0 + d1 * d1 + d2 * d2
+                if angle >= max_angle or dist2 >= z * z:
+                    continue
+                along = d0 * nrm[c, 0] + d1 * nrm[c, 1] + d2 * nrm[c, 2]
+                op = O * (1.0 + 50.0 * angle) / z
+                s = mu * mu * op * op * max(dist2 - along * along, 0.0)
+                if s <= 2.0:
+                    out[c, i] = math.exp(-2.0 * s)
+                    total += out[c, i]
+        if total > floor:
+            for i in range(2 * R + 1):
+                out[c, i] /= total
+        else:
+            for i in range(2 * R + 1):
+                out[c, i] = 0.0
+            out[c, R] = 1.0
 
 
 def samples_by_pixel(pixel: np.ndarray, num_pixels: int) -> tuple[np.ndarray, np.ndarray]:
@@ -129,19 +157,18 @@ def pick_table(pixel: np.ndarray, width: int, height: int, r_max: int, key: int)
     """
     if r_max > R_MAX:
         raise ValueError(f"window radius {r_max} exceeds R_MAX = {R_MAX}")
-    P = width * height
+    P, T = width * height, 2 * r_max + 1
     ptr, order = samples_by_pixel(np.asarray(pixel, np.int64), P)
-    ptr_t, order_t = torch.from_numpy(ptr), torch.from_numpy(order)
-    count = ptr_t[1:] - ptr_t[:-1]
-    m = torch.arange(P)
-    cols = []
-    for o in range(-r_max, r_max + 1):
-        t, inside = neighbour(width, height, 0, o)
-        u = rng.uniform(key, m * TAP_STRIDE + (o + R_MAX), 0, 1)[:, 0]
-        j = torch.minimum((u * count[t]).floor().long(), (count[t] - 1).clamp_min(0))
-        k = order_t[(ptr_t[t] + j).clamp(max=max(len(order) - 1, 0))] if len(order) else torch.zeros_like(t)
-        cols.append(torch.where(inside & (count[t] > 0), k, -1))
-    return torch.stack(cols, 1)
+    count = np.diff(ptr)
+    m = np.arange(P)[:, None]
+    o = np.arange(-r_max, r_max + 1)[None, :]
+    x = m % width + o
+    inside = (x >= 0) & (x < width)
+    t = np.where(inside, m + o, 0)
+    u = rng.uniform(key, torch.from_numpy((m * TAP_STRIDE + (o + R_MAX)).reshape(-1)), 0, 1).numpy().reshape(P, T)
+    j = np.minimum(np.floor(u * count[t]).astype(np.int64), np.maximum(count[t] - 1, 0))
+    k = order[np.minimum(ptr[t] + j, max(len(order) - 1, 0))] if len(order) else np.zeros_like(t)
+    return torch.from_numpy(np.where(inside & (count[t] > 0), k, -1))
 
 
 def filter_separable(psi: torch.Tensor, gh: torch.Tensor, gv: torch.Tensor, picks: torch.Tensor,
@@ -152,18 +179,32 @@ def filter_separable(psi: torch.Tensor, gh: torch.Tensor, gv: torch.Tensor, pick
     [P, Th] from :func:`pick_table` (-1 reads 0). O(P (Th + Tv)).
     """
     P = gh.shape[0]
-    height = P // width
-    psi0 = torch.cat([torch.as_tensor(psi, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64)])
-    M = psi0.shape[0] - 1
-    h = torch.zeros(P, 3, dtype=torch.float64)
-    for i in range(gh.shape[1]):
-        h += gh[:, i, None] * psi0[torch.where(picks[:, i] >= 0, picks[:, i], M)]
-    out = torch.zeros(P, 3, dtype=torch.float64)
+    psi = np.ascontiguousarray(torch.as_tensor(psi, dtype=torch.float64).numpy())
+    h, out = np.zeros((P, 3)), np.zeros((P, 3))
+    _filter_kernel(np.ascontiguousarray(gh.numpy()), np.ascontiguousarray(gv.numpy()),
+                   np.ascontiguousarray(picks.numpy(), np.int64), psi, width, h, out)
+    return torch.from_numpy(out)
+
+
+@numba.njit(cache=True, parallel=True)
+def _filter_kernel(gh, gv, picks, psi, width, h, out):
+    """h_m = sum_i gh[m, i] psi[picks[m, i]]; out_p = sum_i gv[p, i] h[p + (i - R_v) width] (in order of i)."""
+    P = gh.shape[0]
+    for m in numba.prange(P):
+        for i in range(gh.shape[1]):
+            k = picks[m, i]
+            if k >= 0 and gh[m, i] != 0.0:
+                for c in range(3):
+                    h[m, c] += gh[m, i] * psi[k, c]
     rv = (gv.shape[1] - 1) // 2
-    for i in range(gv.shape[1]):
-        t, _ = neighbour(width, height, 1, i - rv)
-        out += gv[:, i, None] * h[t]
-    return out
+    height = P // width
+    for p in numba.prange(P):
+        y = p // width
+        for i in range(gv.shape[1]):
+            yy = y + i - rv
+            if 0 <= yy < height and gv[p, i] != 0.0:
+                for c in range(3):
+                    out[p, c] += gv[p, i] * h[p + (i - rv) * width, c]
 
 
 def filter_matrix(rho: torch.Tensor, gh: torch.Tensor, gv: torch.Tensor, picks: torch.Tensor, width: int,

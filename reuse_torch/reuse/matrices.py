@@ -22,6 +22,10 @@ additions: by the fused numba kernel that also yields H_p, V_p and C_p in the
 same pass over the entries (``ReuseMatrices.pixel_terms``, ``apply``), and
 as torch sparse products on the per-channel CSR matrices A_c [P, M]
 (``channel_csr``, ``apply_torch``).
+
+Rows summed over groups (``grouped``, ``grouped_terms``) give the window
+terms of AAF (README, Method M8): H_Omega, V_Omega, C_Omega by the same
+per-row kernel.
 """
 
 from __future__ import annotations
