@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """AAF benchmark (README, Method M8): filter throughput, full-render time, path tracing at equal time.
 
-    python scripts/bench_aaf.py [--scene boxes_room] [--sizes 256 512] [--radii 5 10] [--ref-spp 256]
+    python scripts/bench_aaf.py [--scene boxes_room] [--sizes 128 256 512] [--radii 5 10] [--ref-spp 256]
+                                [--render-sizes 128 256] [--matrix-max 128] [--threads N]
 
 1. The filter alone on the scene's pass-1 G-buffer: the separable filter
    (tap weights, picks, two 1-D passes) and, at the smaller sizes, the
@@ -75,12 +76,22 @@ def bench_render(scene, tracer, ref_spp: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="boxes_room")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256, 512])
     ap.add_argument("--radii", type=int, nargs="+", default=[5, 10])
     ap.add_argument("--ref-spp", type=int, default=256)
-    ap.add_argument("--matrix-max", type=int, default=256, help="largest size at which W and H_Omega are timed")
+    ap.add_argument("--matrix-max", type=int, default=128, help="largest size at which W and H_Omega are timed "
+                                                                  "(H_Omega costs O(P R^4))")
+    ap.add_argument("--render-sizes", type=int, nargs="+", default=None, help="sizes of the full renders "
+                                                                               "(default: --sizes)")
+    ap.add_argument("--threads", type=int, default=None, help="torch and numba threads (default: all cores)")
     ap.add_argument("--no-render", action="store_true", help="the filter only")
     args = ap.parse_args()
+    if args.threads:
+        import numba
+        import torch
+
+        torch.set_num_threads(args.threads)
+        numba.set_num_threads(args.threads)
     print("| size | R | separable filter (s) | taps/s | W (s) | H_Omega (s) | nnz(W) |\n|---|---|---|---|---|---|---|")
     for size in args.sizes:
         scene = builtin_scene(args.scene, size, size)
@@ -93,7 +104,7 @@ def main() -> int:
         return 0
     print("\n| size | AAF time (s) | AAF RMSE / indirect | path spp at equal time | path time (s) | path RMSE / indirect |\n"
           "|---|---|---|---|---|---|")
-    for size in args.sizes:
+    for size in args.render_sizes or args.sizes:
         scene = builtin_scene(args.scene, size, size)
         r = bench_render(scene, Tracer(scene), args.ref_spp)
         print(f"| {size} | {r['aaf_s']:.2f} | {r['aaf_rmse']:.4f} / {r['aaf_rmse_indirect']:.4f} | {r['path_spp']} | "

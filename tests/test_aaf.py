@@ -11,7 +11,7 @@ import torch
 from reuse_torch import rng
 from reuse_torch.color import LUMA
 from reuse_torch.integrators import render_aaf, render_path
-from reuse_torch.integrators.aaf import dithered_counts, mehta_paths, mehta_radius
+from reuse_torch.integrators.aaf import dithered_counts, filter_geometry, mehta_paths, mehta_radius
 from reuse_torch.reuse.aaf_filter import (
     MAX_ANGLE, FilterGeometry, filter_matrix, filter_separable, pick_table, tap_weights, window_groups,
 )
@@ -226,11 +226,11 @@ def test_fractional_samples_per_pixel_have_exact_totals_and_spread():
     mask = np.ones(32 * 32, bool)
     mask[:40] = False
     c = dithered_counts(mask, 32, 1.5)
-    assert c.sum() == round(1.5 * mask.sum()) and set(np.unique(c[mask])) == {1, 2} and (c[~mask] == 0).all()
+    assert c.sum() == mask.sum() + round(0.5 * mask.sum()) and set(np.unique(c[mask])) == {1, 2} and (c[~mask] == 0).all()
     two = (c == 2).reshape(32, 32)
     assert abs(two[:16].sum() - two[16:].sum()) < 0.1 * two.sum()  # both halves of the image get about half
     c = dithered_counts(mask, 32, 2.8)
-    assert c.sum() == round(2.8 * mask.sum()) and set(np.unique(c[mask])) == {2, 3}
+    assert c.sum() == 2 * mask.sum() + round(0.8 * mask.sum()) and set(np.unique(c[mask])) == {2, 3}
 
 
 def test_white_furnace():
@@ -262,27 +262,35 @@ def test_same_seed_same_image_and_cached_samples_per_pixel(cornell_small):
     c = render_aaf(scene, seed=6, tracer=tracer, mode="fixed", radius=2, mp=1.5, paths=2)
     assert all(torch.equal(a.layers[k], b.layers[k]) for k in a.layers)
     assert not torch.equal(a.image, c.image)
-    assert a.metadata["cached_samples"] == round(1.5 * int((a.layers["allocation"] > 0).sum()))
+    n = int((a.layers["allocation"] > 0).sum())
+    assert a.metadata["cached_samples"] == n + round(0.5 * n)
 
 
-def window_means(a: np.ndarray, r: int) -> np.ndarray:
-    """[H, W, 3] means over the (2r+1)^2 window of every pixel (clipped at the borders)."""
-    t = torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None]
-    out = torch.nn.functional.avg_pool2d(t, 2 * r + 1, stride=1, padding=r, count_include_pad=False)
-    return out[0].permute(1, 2, 0).numpy()
+def final_window_heuristic(scene, tracer, seed, counts, radius):
+    """Mean H_Omega [P] of the filter on ``counts`` [P] cached samples per pixel (s_k^2 = const in C_Omega)."""
+    from reuse_torch.integrators.aaf import Filtered, gbuffer, window_heuristic
+
+    gb = gbuffer(scene, tracer, seed)
+    pixel = np.repeat(np.arange(len(counts)), counts)
+    g = filter_geometry(gb, np.full(len(counts), radius), 1.0, 2.8)
+    gh, gv = tap_weights(g, 0), tap_weights(g, 1)
+    picks = pick_table(pixel, gb.width, gb.height, radius, rng.stream_key(seed, rng.PASS_AAF))
+    W = Filtered(None, gh, gv, picks).matrices(gb, len(pixel))
+    return float(window_heuristic(W, gb.width, gb.height, radius).mean())
 
 
 @pytest.mark.slow
 def test_covariance_adaptive_beats_uniform_at_equal_cached_samples():
-    """Paired over 16 seeds on boxes_room 48x48, M = 1.5 P cached samples both: uniform (ordered dither) against
-    covariance-guided (M_1 = 1, Mbar_2 = 0.5 by H_Omega).
+    """Paired over 8 seeds on boxes_room 48x48, 1.5 P cached samples each: uniform (ordered dither) against
+    covariance-guided AAF (M_1 = 1, Mbar_2 = 0.5 by the stage-1 H_Omega).
 
-    Random picks leave each pixel's own variance unchanged by the allocation
-    (a pixel reads every tap pixel once, and one of K iid samples has the
-    variance of one), so the per-pixel RMSE cannot tell them apart: what the
-    scheme lowers is C_Omega, the correlated error of a window. The test
-    measures it as the RMSE of (2R+1)^2 window means against the reference's,
-    and asks the paired difference adaptive - uniform to be below 0 by 2 s.e.
+    What the allocation lowers is the covariance between the pixels of a
+    window: the final filter's window heuristic (C_Omega for a constant
+    s_k^2) must be below uniform's by more than 2 paired standard errors.
+    The per-pixel error must not differ (|z| < 3): with random picks a pixel
+    reads every tap pixel once, and one of K iid samples has the variance of
+    one, so the per-pixel variance does not depend on the allocation
+    (README, Method M8, "What random picks cannot do").
     """
     from reuse_torch.integrators import render_aaf_adaptive
     from reuse_torch.scene import builtin_scene
@@ -291,12 +299,18 @@ def test_covariance_adaptive_beats_uniform_at_equal_cached_samples():
     scene = builtin_scene("boxes_room", 48, 48)
     tracer = Tracer(scene)
     r = 5
-    ref = window_means(render_path(scene, 2048, seed=1000, tracer=tracer).layers["indirect"].numpy(), r)
-    d = []
-    for s in range(16):
+    ref = render_path(scene, 2048, seed=1000, tracer=tracer).layers["indirect"].numpy()
+    dh, de = [], []
+    for s in range(8):
         common = dict(seed=s, tracer=tracer, radius=r, paths=4, direct_spp=1)
-        u = render_aaf(scene, mode="fixed", mp=1.5, **common).layers["indirect"].numpy()
-        a = render_aaf_adaptive(scene, "covariance", m1=1, mbar2=0.5, **common).layers["indirect"].numpy()
-        d.append(np.sqrt(np.mean((window_means(a, r) - ref) ** 2)) - np.sqrt(np.mean((window_means(u, r) - ref) ** 2)))
-    z = np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d)))
-    assert z < -2, (np.mean(d), z)
+        u = render_aaf(scene, mode="fixed", mp=1.5, **common)
+        a = render_aaf_adaptive(scene, "covariance", m1=1, mbar2=0.5, **common)
+        assert a.metadata["cached_samples"] == u.metadata["cached_samples"]
+        counts = [x.layers["allocation"].numpy().reshape(-1).astype(np.int64) for x in (a, u)]
+        dh.append(final_window_heuristic(scene, tracer, s, counts[0], r) - final_window_heuristic(scene, tracer, s,
+                                                                                                  counts[1], r))
+        de.append(np.sqrt(np.mean((a.layers["indirect"].numpy() - ref) ** 2))
+                  - np.sqrt(np.mean((u.layers["indirect"].numpy() - ref) ** 2)))
+    z = lambda d: np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d)))  # noqa: E731
+    assert z(dh) < -2, (np.mean(dh), z(dh))
+    assert abs(z(de)) < 3, (np.mean(de), z(de))

@@ -180,7 +180,10 @@ def mehta_radius(z_min: np.ndarray, d: np.ndarray, mu: float, O: float) -> np.nd
 
 
 def dithered_counts(mask: np.ndarray, width: int, rate: float) -> np.ndarray:
-    """[P] int64 cached samples per pixel at a mean ``rate`` over the masked pixels, total exactly round(rate |mask|).
+    """[P] int64 cached samples per pixel at a mean ``rate`` over the masked pixels.
+
+    The total is exactly floor(rate) |mask| + round(frac(rate) |mask|), the same
+    as the two-stage budget of M_1 = floor(rate), Mbar_2 = frac(rate).
 
     Every masked pixel gets floor(rate); the rest go one each to the masked
     pixels of lowest 8 x 8 Bayer threshold (ties: lower index), so a fraction
@@ -189,7 +192,7 @@ def dithered_counts(mask: np.ndarray, width: int, rate: float) -> np.ndarray:
     P = len(mask)
     base = int(math.floor(rate))
     counts = np.where(mask, base, 0).astype(np.int64)
-    extra = int(round(rate * mask.sum())) - base * int(mask.sum())
+    extra = int(round((rate - base) * int(mask.sum())))  # as two_stage's budget: M_1 |mask| + round(Mbar_2 |mask|)
     if extra > 0:
         p = np.arange(P)
         thr = _bayer8()[(p // width) % 8, (p % width) % 8]
