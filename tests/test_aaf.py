@@ -314,3 +314,12 @@ def test_covariance_adaptive_beats_uniform_at_equal_cached_samples():
     z = lambda d: np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d)))  # noqa: E731
     assert z(dh) < -2, (np.mean(dh), z(dh))
     assert abs(z(de)) < 3, (np.mean(de), z(de))
+
+
+def test_readme_aaf_example_runs(capsys):
+    from .test_readme import python_blocks
+
+    block = next(b for b in python_blocks() if b.startswith("from reuse_torch.integrators import render_aaf"))
+    exec(compile(block, "README.md", "exec"), {})
+    samples = [int(v) for v in capsys.readouterr().out.split()[:2]]
+    assert samples[0] == samples[1] > 32 * 32
