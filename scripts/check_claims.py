@@ -36,6 +36,7 @@ PAPER = {
     "fig4_m1_sweep": "time grows with M_1; variance not monotone in M_1, differences small; M_1 = 1 chosen",
     "fig5_samplers": "RMSE: covariance < geometric < contrast < entropy < SURE = uniform",
     "fig6_recursive": "adaptive alone lowest RMSE; recursive filtering lowers variance but adds bias",
+    "fig7_aaf": "RMSE adaptive 0.0391 vs uniform M_p = 1 / 1.5 / 2.8: 0.0398 / 0.0397 / 0.0396 (at M_p = 2.8's time)",
 }
 
 
@@ -203,12 +204,50 @@ def fig6(ev):
     return [s for s, _ in subs], combine([v for _, v in subs])
 
 
+def window_mse(p: PointEvidence, reference: np.ndarray, radius: int) -> dict[int, float]:
+    """{seed: MSE of the (2R+1)^2 window means of the indirect layer} against the reference's window means.
+
+    What AAF's random picks can lower: a pixel reads each tap's cached samples
+    once, so its own variance does not depend on the allocation, only the
+    correlation within a window does (README, Method M8).
+    """
+    import torch
+
+    def means(a):
+        t = torch.from_numpy(np.ascontiguousarray(a, np.float64)).permute(2, 0, 1)[None]
+        return torch.nn.functional.avg_pool2d(t, 2 * radius + 1, 1, radius, count_include_pad=False)[0].numpy()
+
+    ref = means(reference)
+    imgs = p.images("indirect")
+    return {s: float(np.mean((means(imgs[i]) - ref) ** 2)) for i, s in enumerate(sorted(p.rows))}
+
+
+def fig7(ev):
+    """AAF: covariance-guided (M_1 = 1, Mbar_2 = 0.5) against uniform M_p = 1, 1.5 (equal samples), 2.8 (equal time)."""
+    ad = ev.find(method="aaf_adaptive", sampler="covariance")
+    uni = {mp: p for mp in ("1", "1.5", "2.8") for p in ev.points.values()
+           if p.row["method"] == "aaf" and p.row.get("mp") not in (None, "") and float(p.row["mp"]) == float(mp)}
+    subs = [lower(ad, u, f"covariance-guided vs uniform M_p = {mp}") for mp, u in uni.items()]
+    ref = ev.reference()
+    if ref is not None and "indirect" in ref and ad.row.get("radius"):
+        r = int(float(ad.row["radius"]))
+        wa = window_mse(ad, ref["indirect"], r)
+        for mp in ("1.5", "2.8"):
+            if mp in uni:
+                d = paired_difference(wa, window_mse(uni[mp], ref["indirect"], r))
+                subs.append((f"window-mean MSE (R = {r}) vs uniform M_p = {mp}: {d.text()}", verdict(d.z)))
+    t = paired_difference(ad.metric("time_s"), uni["2.8"].metric("time_s")) if "2.8" in uni else None
+    lines = [s for s, _ in subs] + ([f"time uniform M_p = 2.8 - adaptive: {t.text('.2f')} s"] if t else [])
+    return lines, combine([v for _, v in subs])
+
+
 CLAIMS = {
     "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
     "fig4_m1_sweep": ("Fig. 4: time grows with M_1; error differs little", fig4),
     "fig5_samplers": ("Fig. 5: covariance sampler lowest error at equal budget", fig5),
     "fig6_recursive": ("Fig. 6: adaptive alone lowest error; recursive filtering smooths but adds bias", fig6),
+    "fig7_aaf": ("Fig. 7: covariance-guided AAF below uniform AAF (M_p = 1, 1.5, 2.8)", fig7),
 }
 
 

@@ -22,6 +22,10 @@ additions: by the fused numba kernel that also yields H_p, V_p and C_p in the
 same pass over the entries (``ReuseMatrices.pixel_terms``, ``apply``), and
 as torch sparse products on the per-channel CSR matrices A_c [P, M]
 (``channel_csr``, ``apply_torch``).
+
+Rows summed over groups (``grouped``, ``grouped_terms``) give the window
+terms of AAF (README, Method M8): H_Omega, V_Omega, C_Omega by the same
+per-row kernel.
 """
 
 from __future__ import annotations
@@ -129,6 +133,51 @@ class ReuseMatrices:
         """Var[I_p] [P, 3] = (V_p + C_p) / N_s^2 (eq. 3), conditioned on the weights."""
         return self.pixel_terms(np.zeros((self.num_samples, 3)), s2).predicted_variance(self.n_support)
 
+    def grouped(self, group_ptr: np.ndarray, members: np.ndarray) -> "ReuseMatrices":
+        """Rows summed in groups: row g sums rows members[group_ptr[g]:group_ptr[g+1]] (A, B, B_lum, N_s).
+
+        README, Method M8, eqs. (M8.8)-(M8.10): with a filter window Omega as a
+        group, the grouped row's A is sum_{p in Omega} w_{p,k} and its B is
+        sum_{p in Omega} w_{p,k}^2, so :meth:`heuristic` gives H_Omega and
+        :meth:`variance_terms` gives (V_Omega, C_Omega). Rows must be sorted by
+        column (as every constructor here makes them); sums run in a fixed order.
+        """
+        group_ptr = np.ascontiguousarray(group_ptr, np.int64)
+        members = np.ascontiguousarray(members, np.int64)
+        G = len(group_ptr) - 1
+        bound = np.zeros(len(members) + 1, np.int64)  # each group's slot: the sum of its members' lengths
+        np.cumsum(self.length[members], out=bound[1:])
+        start = np.ascontiguousarray(bound[group_ptr[:-1]])
+        E = int(bound[-1])
+        out_len = np.zeros(G, np.int64)
+        col, A, B, B_lum, ns = np.zeros(E, np.int64), np.zeros((E, 3)), np.zeros((E, 3)), np.zeros(E), np.zeros(G)
+        _group_rows(group_ptr, members, self.start, self.length, self.col, self.A, self.B, self.B_lum, self.n_support,
+                    start, out_len, col, A, B, B_lum, ns)
+        return ReuseMatrices(self.num_samples, start, out_len, col, A, B, B_lum, ns)
+
+    def grouped_terms(self, group_ptr: np.ndarray, members: np.ndarray, s2: np.ndarray | None = None,
+                      entries_per_chunk: int = 1 << 22) -> "PixelTerms":
+        """:meth:`pixel_terms` of :meth:`grouped`, a block of groups at a time (bounded memory).
+
+        Per group: H (the window heuristic H_Omega) and, given s2 [M, 3], V and C
+        (V_Omega, C_Omega); ``indirect`` is the group's mean of psi = 0 (unused).
+        """
+        G = len(group_ptr) - 1
+        out = PixelTerms.empty(G, s2 is not None)
+        work = np.zeros(len(members) + 1, np.int64)
+        np.cumsum(self.length[members], out=work[1:])
+        cost = work[group_ptr]  # entries read by groups 0..g-1
+        g0 = 0
+        while g0 < G:
+            g1 = int(np.searchsorted(cost, cost[g0] + entries_per_chunk, side="right")) - 1
+            g1 = min(max(g1, g0 + 1), G)
+            lo, hi = group_ptr[g0], group_ptr[g1]
+            block = self.grouped(group_ptr[g0 : g1 + 1] - lo, members[lo:hi])
+            psi = np.zeros((self.num_samples, 3))
+            out.assign(slice(g0, g1), block.pixel_terms(psi, s2))
+            g0 = g1
+        return out
+
     @staticmethod
     def concat(parts: list["ReuseMatrices"], num_samples: int) -> "ReuseMatrices":
         """Stack row blocks (consecutive pixel ranges) into one matrix."""
@@ -186,6 +235,54 @@ def _row_terms(start, length, col, A, B, B_lum, n_support, psi, s2, indirect, he
         if ns > 0:
             indirect[p, 0], indirect[p, 1], indirect[p, 2] = acc0 / ns, acc1 / ns, acc2 / ns
         heuristic[p] = h
+
+
+@numba.njit(cache=True, parallel=True)
+def _group_rows(group_ptr, members, start, length, col, A, B, B_lum, n_support,
+                out_start, out_len, out_col, out_a, out_b, out_bl, out_ns):
+    """Per group: its member rows' entries merged by column, A, B, B_lum and N_s summed.
+
+    Sums go into a dense scratch over the group's column range, in a fixed
+    order (members in order, then their entries), and are written out in
+    column order. Group g writes from out_start[g] into a slot sized by the
+    sum of its members' lengths (the unused rest stays empty, as in
+    :func:`aggregate_pixels`).
+    """
+    for g in numba.prange(len(group_ptr) - 1):
+        lo, hi = np.int64(1) << 62, np.int64(-1)
+        ns = 0.0
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            p = members[i]
+            ns += n_support[p]
+            if length[p] > 0:
+                lo = min(lo, col[start[p]])
+                hi = max(hi, col[start[p] + length[p] - 1])  # rows are sorted by column
+        out_ns[g] = ns
+        if hi < lo:
+            out_len[g] = 0
+            continue
+        span = hi - lo + 1
+        acc = np.zeros((span, 7))
+        seen = np.zeros(span, np.bool_)
+        for i in range(group_ptr[g], group_ptr[g + 1]):
+            p = members[i]
+            for e in range(start[p], start[p] + length[p]):
+                j = col[e] - lo
+                seen[j] = True
+                for c in range(3):
+                    acc[j, c] += A[e, c]
+                    acc[j, 3 + c] += B[e, c]
+                acc[j, 6] += B_lum[e]
+        o = out_start[g]
+        for j in range(span):
+            if seen[j]:
+                out_col[o] = lo + j
+                for c in range(3):
+                    out_a[o, c] = acc[j, c]
+                    out_b[o, c] = acc[j, 3 + c]
+                out_bl[o] = acc[j, 6]
+                o += 1
+        out_len[g] = o - out_start[g]
 
 
 @numba.njit(cache=True, parallel=True)
