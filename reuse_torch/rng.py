@@ -44,23 +44,34 @@ def stream_key(seed: int, *tags: int) -> int:
     return int(ss.generate_state(1, np.uint64)[0])
 
 
+@numba.njit(cache=True, inline="always")
+def _mix64(z: np.uint64) -> np.uint64:
+    """SplitMix64 finaliser of one uint64 (the scalar :func:`_mix`)."""
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def stream_base(key: np.uint64, index: np.int64) -> np.uint64:
+    """base = mix(key ^ index * golden): the per-sample half of the hash (README, Method M11.2), for kernels."""
+    return _mix64(key ^ (np.uint64(index) * np.uint64(0x9E3779B97F4A7C15)))
+
+
+@numba.njit(cache=True, inline="always")
+def uniform_at(base: np.uint64, dim: int) -> float:
+    """u = 2^-53 (mix(base + (dim + 1) golden) >> 11) in [0, 1): dimension ``dim`` of a sample, for kernels."""
+    z = _mix64(base + np.uint64(dim + 1) * np.uint64(0x9E3779B97F4A7C15))
+    return np.float64(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
 @numba.njit(cache=True, parallel=True, fastmath=False)
 def _uniform_kernel(key: np.uint64, idx: np.ndarray, dim: int, out: np.ndarray) -> None:
-    """out[r, j] = 2^-53 * (mix(mix(key ^ idx[r] * golden) + (dim + j + 1) * golden) >> 11)."""
-    golden, m1, m2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
-    s30, s27, s31, s11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
-    scale = 1.0 / 9007199254740992.0
+    """out[r, j] = uniform_at(stream_base(key, idx[r]), dim + j)."""
     for r in numba.prange(idx.shape[0]):
-        z = key ^ (np.uint64(idx[r]) * golden)
-        z = (z ^ (z >> s30)) * m1
-        z = (z ^ (z >> s27)) * m2
-        base = z ^ (z >> s31)
+        base = stream_base(key, idx[r])
         for j in range(out.shape[1]):
-            z = base + np.uint64(dim + j + 1) * golden
-            z = (z ^ (z >> s30)) * m1
-            z = (z ^ (z >> s27)) * m2
-            z = z ^ (z >> s31)
-            out[r, j] = np.float64(z >> s11) * scale
+            out[r, j] = uniform_at(base, dim + j)
 
 
 def uniform(key: int, index: torch.Tensor, dim: int, n: int = 1) -> torch.Tensor:

@@ -22,6 +22,7 @@ from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 from embreex.rtcore import EmbreeDevice
 
+from .rtcore import RtcScene
 from .scene.scene import Scene
 from .shading import offset_points
 
@@ -104,6 +105,17 @@ class Tracer:
         self._normals_np = np.ascontiguousarray(scene.normals().numpy())
         lo, hi = scene.bounds
         self.scale = float(max(np.abs(lo).max(), np.abs(hi).max(), scene.diagonal, 1e-30))
+        self._rtc: RtcScene | None = None
+
+    @property
+    def rtc(self) -> RtcScene:
+        """The same triangles as an Embree scene for numba kernels (:mod:`reuse_torch.rtcore`), built on first use.
+
+        Its hits equal :meth:`intersect`'s and :meth:`occluded`'s bit for bit (same library, scene flags and rays).
+        """
+        if self._rtc is None:
+            self._rtc = RtcScene(self.scene.vertices)
+        return self._rtc
 
     # -- queries -----------------------------------------------------------------
     def intersect(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:

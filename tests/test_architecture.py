@@ -12,7 +12,7 @@ LAYERS = [
     {"errors", "params", "registry", "progress", "rng", "provenance", "plugins", "resources", "color", "numba_math"},
     {"camera", "sampling", "shading", "film", "metrics", "io", "yamlio"},
     {"scene"},
-    {"tracer"},
+    {"tracer", "rtcore"},
     {"reuse"},
     {"samplers"},
     {"integrators"},

@@ -3,9 +3,9 @@
 Unidirectional path tracing of Lambertian scenes with next-event estimation
 of area lights, combined with cosine BSDF sampling by multiple importance
 sampling (Veach 1997, ch. 9, power heuristic), and Russian roulette
-(pbrt-v4 section 13.1.1). Wavefront style: every bounce is one batch of
-Embree queries around one fused numba shading kernel
-(:func:`reuse_torch.shading.shade_vertices`) over all live paths.
+(pbrt-v4 section 13.1.1). One parallel numba kernel traces each path from
+its first hit to its end, calling Embree per ray
+(:mod:`reuse_torch.integrators.path_kernel`): no per-bounce Python.
 
 Radiance is split by the number of scattering events, so the reuse methods
 can take the part they do not reuse from the same code:
@@ -32,12 +32,11 @@ from ..progress import NO_PROGRESS, Progress, as_progress
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
 from .base import Method, register_method
+from .path_kernel import MAX_BOUNCES, trace_paths
 
 #: direct-light estimators: NEE + BSDF sampling (power heuristic), NEE only, BSDF sampling only
 Estimator = Literal["mis", "bsdf", "light"]
 ESTIMATORS: tuple[str, ...] = get_args(Estimator)
-DIMS_PER_BOUNCE = 6  # NEE: 3, BSDF direction: 2, Russian roulette: 1
-MAX_BOUNCES = 1024  # safety cap for max_depth = -1 (RR ends paths long before)
 
 
 @dataclass
@@ -73,59 +72,36 @@ def path_radiance(
     the longest path in segments counting the first ray, as in Mitsuba
     (-1: unbounded, ended by Russian roulette from vertex ``rr_depth``).
     ``estimator``: "mis" (NEE + BSDF, power heuristic), "light" (NEE only)
-    or "bsdf" (BSDF sampling only); all three are unbiased. Each bounce is
-    one fused shading kernel (:func:`reuse_torch.shading.shade_vertices`)
-    between Embree queries.
+    or "bsdf" (BSDF sampling only); all three are unbiased. One fused
+    kernel traces every path to its end (:func:`path_kernel.trace_paths`).
+    ``first_hits``: the first rays' closest hits when the caller has them.
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
     code = {"mis": shading.MIS, "light": shading.LIGHT_ONLY, "bsdf": shading.BSDF_ONLY}[estimator]
     R = len(origins)
-    out = [np.zeros((R, 3)) for _ in range(3)]  # emitted, direct, indirect
-    hits = first_hits if first_hits is not None else tracer.intersect(origins, directions)
-    live = np.flatnonzero(hits.mask.numpy())
-    pos, face_n, prim, t = (getattr(hits, f).numpy()[live] for f in ("position", "normal", "prim", "t"))
-    d = directions.numpy()[live]
-    pdf_prev = np.full(len(live), shading.CAMERA_RAY)
-    beta = np.ones((len(live), 3))
-    tables = _shading_tables(scene)
-    sample = sample_index.numpy()
+    out = np.empty((3, R, 3))  # emitted, direct, indirect
+    if first_hits is not None:
+        first = (first_hits.prim.numpy(), first_hits.position.numpy(), first_hits.t.numpy())
+    else:
+        first = (np.empty(0, np.int64), np.empty((0, 3)), np.empty(0))
     segments = MAX_BOUNCES + 1 if max_depth < 0 else max_depth
-    for depth in range(MAX_BOUNCES):  # ``depth``: index of the vertex being shaded, 0 = first hit
-        L = len(live)
-        if L == 0 or depth + 1 > segments:
-            break
-        u = rng.uniform(key, torch.from_numpy(sample[live]), dim0 + DIMS_PER_BOUNCE * depth, DIMS_PER_BOUNCE).numpy()
-        do_more = depth + 2 <= segments
-        # light-only: the next vertex adds only NEE, which needs one more segment
-        do_extend = do_more if code != shading.LIGHT_ONLY else depth + 3 <= segments
-        v = shading.VertexShading.empty(L)
-        shading.shade_vertices(
-            pos, face_n, d, prim, t, pdf_prev, beta, u, *tables, tracer.scale, code,
-            do_more and code != shading.BSDF_ONLY, do_extend, depth + 1 >= rr_depth, *v,
-        )
-        # vertex 0's emission is seen directly; vertex k >= 1's closes a path scattered k times
-        out[min(depth, 2)][live] += v.emitted
-        shadow = np.flatnonzero(v.nee_tmax > 0)
-        if len(shadow):
-            ray = (v.nee_origin, v.nee_dir, v.nee_tmax)
-            blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in ray)).numpy()
-            vis = shadow[~blocked]
-            out[1 if depth == 0 else 2][live[vis]] += v.nee_value[vis]
-        keep = np.flatnonzero(v.alive)
-        nxt = tracer.intersect(torch.from_numpy(v.next_origin[keep]), torch.from_numpy(v.next_dir[keep]))
-        m = nxt.mask.numpy()
-        keep = keep[m]
-        live, d, beta, pdf_prev = live[keep], v.next_dir[keep], v.next_beta[keep], v.next_pdf[keep]
-        pos, face_n, prim, t = (getattr(nxt, f).numpy()[m] for f in ("position", "normal", "prim", "t"))
+    trace_paths(tracer.rtc.handle, _f64(origins), _f64(directions), np.uint64(key),
+                np.ascontiguousarray(sample_index.numpy(), dtype=np.int64), int(dim0), *first, first_hits is not None,
+                *_shading_tables(scene), float(tracer.scale), code, int(segments), int(rr_depth), out)
     return PathRadiance(*(torch.from_numpy(a) for a in out))
 
 
+def _f64(a: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(a.numpy(), dtype=np.float64)
+
+
 def _shading_tables(scene: Scene) -> tuple:
-    """The per-face and per-emitter numpy tables :func:`shading.shade_vertices` reads (cached on the scene)."""
+    """The per-face and per-emitter numpy tables :func:`path_kernel.trace_paths` reads (cached on the scene)."""
     def build():
         em = scene.emitters()
-        arrays = (scene.albedo(), scene.emission(), scene.two_sided(), em.pdf_area_per_face,
+        arrays = (torch.from_numpy(scene.vertices), scene.normals(), scene.albedo(), scene.emission(), scene.two_sided(),
+                  em.pdf_area_per_face,
                   em.cdf, em.vertices, em.normal, em.emission, em.two_sided, em.pdf_area)
         return tuple(np.ascontiguousarray(a.numpy()) for a in arrays)
     return scene._cached("shading_tables", build)
