@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 
 from .errors import SceneError
+from .numba_math import norm3
 from .params import kind
 
 #: the largest image side in pixels (a width or height above it is a typo, not a render)
@@ -116,20 +118,47 @@ class Camera:
         """Width of one pixel at camera distance ``distance`` (README, Method M8: d = 2 t tan(fov/2) / H)."""
         return 2.0 * distance * math.tan(math.radians(self.fov_y_deg) / 2) / self.height
 
+    def ray_constants(self) -> tuple:
+        """(width, height, tan(fov_y / 2), aspect, right [3], up [3], forward [3]): what :func:`ray_direction` reads."""
+        right, up, fwd = self.frame()
+        return self.width, self.height, math.tan(math.radians(self.fov_y_deg) / 2), self.width / self.height, right, up, fwd
+
     def generate_rays(self, pixel: torch.Tensor, jitter: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Camera rays through ``pixel + jitter``.
 
         pixel: [R] int64 linear pixel index (y * width + x); jitter: [R, 2] in [0, 1).
-        Returns origins [R, 3] and unit directions [R, 3], float64.
+        Returns origins [R, 3] and unit directions [R, 3], float64 (:func:`ray_direction`).
         """
-        right, up, fwd = (torch.from_numpy(v) for v in self.frame())
-        x = (pixel % self.width).to(torch.float64) + jitter[:, 0]
-        y = (pixel // self.width).to(torch.float64) + jitter[:, 1]
-        tan_half = math.tan(math.radians(self.fov_y_deg) / 2)
-        aspect = self.width / self.height
-        sx = (2.0 * x / self.width - 1.0) * tan_half * aspect
-        sy = (1.0 - 2.0 * y / self.height) * tan_half
-        d = fwd[None] + sx[:, None] * right[None] + sy[:, None] * up[None]
-        d = d / torch.linalg.norm(d, dim=1, keepdim=True)
-        o = torch.as_tensor(self.origin, dtype=torch.float64).expand_as(d)
-        return o.contiguous(), d
+        pix = np.ascontiguousarray(pixel.numpy(), dtype=np.int64)
+        d = np.empty((len(pix), 3))
+        _ray_directions(pix, np.ascontiguousarray(jitter.numpy(), dtype=np.float64), *self.ray_constants(), d)
+        o = torch.as_tensor(self.origin, dtype=torch.float64).expand(len(pix), 3)
+        return o.contiguous(), torch.from_numpy(d)
+
+
+@numba.njit(cache=True, inline="always")
+def ray_direction(pixel, jx, jy, width, height, tan_half, aspect, right, up, fwd):
+    """Unit direction of the camera ray through pixel ``pixel`` + (jx, jy) (linear index, y down).
+
+    s = (2 x / W - 1) tan(fov/2) aspect, t = (1 - 2 y / H) tan(fov/2),
+    d = normalize(forward + s right + t up); the arithmetic (and the norm,
+    :func:`reuse_torch.numba_math.norm3`) of the earlier torch code, so rays
+    equal its rays bit for bit.
+    """
+    x = np.float64(pixel % width) + jx
+    y = np.float64(pixel // width) + jy
+    sx = (2.0 * x / width - 1.0) * tan_half * aspect
+    sy = (1.0 - 2.0 * y / height) * tan_half
+    dx = fwd[0] + sx * right[0] + sy * up[0]
+    dy = fwd[1] + sx * right[1] + sy * up[1]
+    dz = fwd[2] + sx * right[2] + sy * up[2]
+    n = norm3(dx, dy, dz)
+    return dx / n, dy / n, dz / n
+
+
+@numba.njit(cache=True, parallel=True)
+def _ray_directions(pixel, jitter, width, height, tan_half, aspect, right, up, fwd, out):
+    """out [R, 3] = :func:`ray_direction` of pixel [R] + jitter [R, 2]."""
+    for r in numba.prange(pixel.shape[0]):
+        out[r, 0], out[r, 1], out[r, 2] = ray_direction(pixel[r], jitter[r, 0], jitter[r, 1], width, height,
+                                                        tan_half, aspect, right, up, fwd)

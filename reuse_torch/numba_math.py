@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numba.extending
 
 from .color import LUMA_B, LUMA_G, LUMA_R
 
@@ -50,3 +51,23 @@ def cosine_direction(u1: float, u2: float, nx: float, ny: float, nz: float):
     wy = lx * t[1] + ly * b[1] + lz * ny
     wz = lx * t[2] + ly * b[2] + lz * nz
     return wx, wy, wz, lz
+
+
+@numba.extending.intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's ``llvm.fma``: exact on any CPU, a single instruction where it has FMA)."""
+    sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True)
+def norm3(x: float, y: float, z: float) -> float:
+    """|(x, y, z)| summed as torch's CPU ``linalg.norm`` sums a row of 3: sqrt(fma(z, z, fma(y, y, x x))).
+
+    So that vectors normalised here equal torch-normalised ones bit for bit (the camera rays).
+    """
+    return math.sqrt(fma(z, z, fma(y, y, x * x)))

@@ -17,16 +17,18 @@ can take the part they do not reuse from the same code:
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+import numba
 import numpy as np
 import torch
 from pydantic import Field, field_validator
 
 from .. import rng, shading
-from ..film import PixelAccumulator, Render, pixel_chunks, zero_nonfinite
+from ..film import Render, pixel_chunks
 from ..params import Count, Depth, Parameters
 from ..progress import NO_PROGRESS, Progress, as_progress
 from ..scene.scene import Scene
@@ -92,6 +94,37 @@ def path_radiance(
     return PathRadiance(*(torch.from_numpy(a) for a in out))
 
 
+@numba.njit(cache=True, parallel=True)
+def _film_add(emitted, direct, indirect, spp, sums) -> int:
+    """Per-pixel sums of n pixels' samples (emitted, direct, indirect [n spp, 3], pixel-major) into sums [4, n, 3].
+
+    sums[0..3]: image, direct (emitted + scattered once), indirect, image^2,
+    each summed sequentially over the pixel's samples (README, Method M10: a
+    fixed order, so independent of chunking). A sample with a non-finite
+    value counts as black; returns how many there were.
+    """
+    bad = 0
+    for p in numba.prange(sums.shape[1]):
+        for c in range(3):
+            for k in range(4):
+                sums[k, p, c] = 0.0
+        for s in range(p * spp, (p + 1) * spp):
+            ok = True
+            for c in range(3):
+                ok = ok and math.isfinite(emitted[s, c]) and math.isfinite(direct[s, c]) and math.isfinite(indirect[s, c])
+            if not ok:
+                bad += 1
+            for c in range(3):
+                dl = emitted[s, c] + direct[s, c] if ok else 0.0
+                il = indirect[s, c] if ok else 0.0
+                img = dl + il
+                sums[0, p, c] += img
+                sums[1, p, c] += dl
+                sums[2, p, c] += il
+                sums[3, p, c] += img * img
+    return bad
+
+
 def _f64(a: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(a.numpy(), dtype=np.float64)
 
@@ -149,28 +182,25 @@ class PathTracer(Method):
         cam = scene.camera
         P = cam.num_pixels
         key = rng.stream_key(seed, rng.PASS_CAMERA)
-        acc = PixelAccumulator(P, ("image", "direct", "indirect"))
+        sums = np.zeros((4, P, 3))  # image, direct, indirect, image^2
         nonfinite = 0
         t0 = time.perf_counter()
         progress.plan(("path tracing", P * spp)).stage("path tracing")
-        for pixels in pixel_chunks(P, spp, rays_per_chunk):
+        for pixels in pixel_chunks(P, spp, rays_per_chunk):  # numpy and numba only: no torch threads per chunk
             progress.update(len(pixels) * spp)
-            pix = pixels.repeat_interleave(spp)
-            sample = pix * spp + torch.arange(spp, dtype=torch.int64).repeat(len(pixels))
-            jitter = rng.uniform(key, sample, 0, 2)
-            o, d = cam.generate_rays(pix, jitter)
+            p0, n = int(pixels[0]), len(pixels)
+            pix = np.repeat(np.arange(p0, p0 + n, dtype=np.int64), spp)
+            sample = torch.from_numpy(pix * spp + np.tile(np.arange(spp, dtype=np.int64), n))
+            o, d = cam.generate_rays(torch.from_numpy(pix), rng.uniform(key, sample, 0, 2))
             L = path_radiance(scene, tracer, o, d, key, sample, dim0=2, max_depth=params.max_depth,
                               rr_depth=params.rr_depth, estimator=params.estimator)
-            ok, bad = zero_nonfinite(L.emitted, L.direct, L.indirect)
-            nonfinite += bad
-            direct = torch.where(ok[:, None], L.emitted + L.direct, 0.0)
-            indirect = torch.where(ok[:, None], L.indirect, 0.0)
-            acc.add(pixels, {"image": direct + indirect, "direct": direct, "indirect": indirect}, spp, squared_of="image")
+            nonfinite += _film_add(L.emitted.numpy(), L.direct.numpy(), L.indirect.numpy(), spp, sums[:, p0:p0 + n])
         elapsed = time.perf_counter() - t0
         shape = (cam.height, cam.width, 3)
-        layers = {k: (v / spp).reshape(shape) for k, v in acc.sum.items()}
-        mean = acc.sum["image"] / spp
-        var = (acc.sum_sq / spp - mean**2).clamp_min(0) * (spp / max(spp - 1, 1)) / spp
+        total, sum_sq = (torch.from_numpy(a) for a in (sums[0], sums[3]))
+        layers = {k: (torch.from_numpy(v) / spp).reshape(shape) for k, v in zip(("image", "direct", "indirect"), sums)}
+        mean = total / spp
+        var = (sum_sq / spp - mean**2).clamp_min(0) * (spp / max(spp - 1, 1)) / spp
         layers["variance"] = var.reshape(shape)
         meta = {
             "method": "path", "scene": scene.name, "spp": spp, "seed": seed, "max_depth": params.max_depth,
