@@ -122,3 +122,13 @@ def test_nonfinite_samples_are_zeroed_and_counted(cornell_small, monkeypatch):
     r = path.render_path(scene, spp=4, seed=0, tracer=tracer)
     assert r.metadata["nonfinite_samples"] == len(range(0, 24 * 24 * 4, 97))  # one chunk of 2304 paths
     assert all(torch.isfinite(v).all() for v in r.layers.values())
+
+
+def test_indirect_room_is_lit_only_indirectly():
+    """The built-in indirect_room's camera sees nothing its uplights light directly: the direct
+    layer is exactly 0 while the indirect one lights (almost) every pixel."""
+    from reuse_torch.scene import get_scene
+
+    r = render_path(get_scene("indirect_room", 32, 32), spp=4, seed=0)
+    assert float(r.layers["direct"].abs().max()) == 0.0
+    assert float((r.layers["indirect"].sum(-1) > 0).double().mean()) > 0.95

@@ -550,20 +550,32 @@ def test_builtin_builds_and_is_valid(builtin):
     assert np.all(np.isfinite(s.vertices))
     assert bool((s.areas() > 1e-6).all())
     assert all(0 <= a <= 1 for m in s.materials for a in m.albedo)
-    if s.name != "cornell_box":
+    if s.name not in ("cornell_box", "contact_light"):  # the detailed rooms
         assert 100 <= s.num_triangles <= 5000
     assert builtin_scene(s.name).camera.width == 256  # default resolution
 
 
+#: emitters facing the ceiling (+y) instead of the floor, at this height
+UPLIGHTS = {"indirect_room": 2.2}
+#: scenes whose emitter touches other geometry by design
+TOUCHING = {"contact_light"}
+
+
 def test_builtin_emitters_face_down_into_the_room(builtin):
+    """Ceiling lights face down just under the ceiling (uplights face up at their height); light
+    leaving them reaches the room, and no geometry touches them unless the scene is about that."""
     s = builtin
     idx = s.emitters().index
     assert len(idx) >= 2
     n = s.normals()[idx].numpy()
-    np.testing.assert_allclose(n, np.tile([0.0, -1.0, 0.0], (len(n), 1)), atol=1e-12)
+    up = s.name in UPLIGHTS
+    np.testing.assert_allclose(n, np.tile([0.0, 1.0 if up else -1.0, 0.0], (len(n), 1)), atol=1e-12)
     lo, hi = s.bounds
     c = s.vertices[idx.numpy()].mean(1)
-    assert np.all(c[:, 1] < hi[1]) and np.all(c[:, 1] > hi[1] - 0.05)  # just under the ceiling
+    if up:
+        np.testing.assert_allclose(c[:, 1], UPLIGHTS[s.name], atol=1e-12)
+    else:
+        assert np.all(c[:, 1] < hi[1]) and np.all(c[:, 1] > hi[1] - 0.05)  # just under the ceiling
     assert not s.two_sided()[idx].any()
     # light leaving the emitters reaches the room: its first hits are front faces of other surfaces
     rng = np.random.default_rng(1)
@@ -578,7 +590,10 @@ def test_builtin_emitters_face_down_into_the_room(builtin):
     t, prim = _intersect(s.vertices, o, d)
     hit = prim >= 0
     assert hit.mean() > 0.5
-    assert np.all(t[hit] > 1e-3), "geometry touches or crosses a light"
+    if s.name in TOUCHING:
+        assert np.mean(t[hit] < 1e-2) > 0.001, "the light should touch geometry"
+    else:
+        assert np.all(t[hit] > 1e-3), "geometry touches or crosses a light"
     assert not np.isin(prim[hit], idx.numpy()).any()
     assert np.all(np.einsum("ij,ij->i", s.normals().numpy()[prim[hit]], d[hit]) < 0)
 
@@ -618,7 +633,7 @@ def test_builtin_free_space_is_consistent(builtin):
         o, d = p + 1e-7 * s.diagonal * n, _cosine(rng, n)
 
 
-@pytest.mark.parametrize("layout", ["_boxes_room_layout", "_staircase_layout"])
+@pytest.mark.parametrize("layout", ["_boxes_room_layout", "_staircase_layout", "_indirect_room_layout"])
 def test_builtin_boxes_rest_on_supports_without_interpenetrating(layout):
     """Exact checks on the box layout: every box stands on the floor or on a box (its footprint
     inside its supports unless it has a bottom face), no two boxes overlap in volume, every box is

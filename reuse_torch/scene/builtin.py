@@ -11,7 +11,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import SceneError
-from .geometry import box, ceiling_light, room
+from .geometry import box, ceiling_light, quad, room
 from .scene import Material, Scene
 
 BUILTIN_SCENES: dict[str, Callable[..., Scene]] = {}
@@ -253,3 +253,92 @@ def staircase(width: int = 256, height: int = 256) -> Scene:
     ]
     cam = Camera((0.9, 1.7, 0.5), (3.1, 1.3, 5.2), (0.0, 1.0, 0.0), 58.0, width, height)
     return Scene.from_meshes("staircase", meshes, cam)
+
+
+# -- light-path stress scenes: indirect light only, and an emitter touching geometry ----------------
+
+
+def _without_top(b: _Box) -> np.ndarray:
+    """The box's mesh without its top face (an emitter takes its place)."""
+    tri = b.mesh()
+    return tri[~np.all(np.abs(tri[:, :, 1] - b.top) < 1e-12, axis=1)]
+
+
+def _indirect_room_layout() -> dict:
+    """Geometry of ``indirect_room`` (used by the builder and by tests): ``boxes_room``'s boxes and columns,
+    lit by two uplights (emitters facing the ceiling on top of pillars) instead of ceiling lights."""
+    lay = _boxes_room_layout()
+    pillars = [_Box(4.75, 2.55, 0.0, (0.5, 2.2, 0.5)), _Box(0.25, 1.9, 0.0, (0.5, 2.2, 0.5))]  # touch the side walls (and d2)
+    return {**lay, "pillars": pillars, "lights": []}  # the pillars' tops are the lights
+
+
+@register_scene("indirect_room")
+def indirect_room(width: int = 256, height: int = 256) -> Scene:
+    """``boxes_room``'s stacked and touching boxes and columns, lit only indirectly (README, Method M0).
+
+    Two 0.5 x 0.5 uplights form the tops of two 2.2 high pillars standing against the side walls,
+    facing the ceiling. The camera looks down so steeply (its highest ray rises 3 degrees) that it
+    sees nothing above y = 2.15, below the lights' plane y = 2.2: every visible pixel is lit by
+    light that bounced at least once off the ceiling or the upper walls (the direct layer is zero:
+    the reuse methods' best case). The file scene ``configs/scenes/indirect_room.yaml`` is a
+    smaller relative (two boxes and one uplight).
+    """
+    lay = _indirect_room_layout()
+    lo, hi = lay["room"]
+    walls = room(lo, hi)
+    colours = {"crates_warm": (0.75, 0.55, 0.3), "crates_white": WHITE, "crates_blue": (0.3, 0.45, 0.6)}
+    tops = [[(x, b.top, z) for x, z in b.footprint()] for b in lay["pillars"]]
+    meshes = [
+        (walls["floor"], Material("floor", (0.6, 0.6, 0.58))),
+        (np.concatenate([walls["ceiling"], walls["back"], walls["front"]]), Material("walls", (0.8, 0.8, 0.78))),
+        (walls["right"], Material("red_wall", RED)),  # x = 5: image left
+        (walls["left"], Material("green_wall", (0.12, 0.4, 0.35))),
+        *((_soup(b), Material(name, colours[name])) for name, b in lay["boxes"].items()),
+        (_soup(lay["columns"]), Material("columns", (0.7, 0.7, 0.7))),
+        (np.concatenate([_without_top(b) for b in lay["pillars"]]), Material("pillars", (0.7, 0.7, 0.7))),
+        (np.concatenate([quad(*t, facing=(t[0][0], t[0][1] + 1.0, t[0][2])) for t in tops]),
+         Material("uplight", (0.0, 0.0, 0.0), (80.0, 66.0, 48.0))),
+    ]
+    cam = Camera((2.5, 1.8, 0.3), (2.5, -1.1, 6.0), (0.0, 1.0, 0.0), 60.0, width, height)  # top ray: 3 deg up
+    return Scene.from_meshes("indirect_room", meshes, cam)
+
+
+def _contact_light_layout() -> dict:
+    """Geometry of ``contact_light`` (used by the builder and by tests)."""
+    lo, hi = (-2.0, 0.0, 0.0), (2.0, 3.0, 5.0)
+    panel = _Box(0.0, 4.6, hi[1] - 0.02, (1.0, 0.02, 0.8), bottom=True)  # x -0.5..0.5, z 4.2..5: on the back wall
+    column = _Box(0.65, 4.85, 0.0, (0.3, hi[1], 0.3))  # its face x = 0.5 contains the panel's edge
+    wall_box = _Box(-0.6, 4.65, 0.0, (0.7, 0.7, 0.7))  # against the back wall, below the light
+    small = wall_box.on((0.25, 0.25, 0.25), rot=30.0)
+    crate = _Box(0.9, 3.2, 0.0, (0.6, 0.5, 0.6), rot=-15.0)
+    return {"room": (lo, hi), "panel": panel, "boxes": [column, wall_box, small, crate]}
+
+
+@register_scene("contact_light")
+def contact_light(width: int = 256, height: int = 256) -> Scene:
+    """An emitter touching geometry (the built-in relative of ``configs/scenes/contact_light.yaml``).
+
+    A 4 x 3 x 5 room; the light is the underside of a 2 cm panel on the ceiling whose far edge lies
+    on the back wall (z = 5) and whose right edge lies in the face of a floor-to-ceiling column; a
+    box with a small cube on it stands against the wall below, a crate in front. Next-event
+    estimation at points of the wall and the column next to the light sees it at distance -> 0:
+    light-only NEE has unbounded variance there (the direct-light outliers, README, Method M10).
+    """
+    lay = _contact_light_layout()
+    lo, hi = lay["room"]
+    walls = room(lo, hi)
+    panel = lay["panel"]
+    fp = panel.footprint()
+    emitter = quad(*((x, panel.y0, z) for x, z in fp), facing=(panel.x, 0.0, panel.z))
+    sides = panel.mesh()
+    sides = sides[~np.all(np.abs(sides[:, :, 1] - panel.y0) < 1e-12, axis=1)]  # the bottom is the emitter
+    meshes = [
+        (np.concatenate([walls["floor"], walls["ceiling"], walls["front"], walls["back"]]), Material("walls", (0.75, 0.74, 0.7))),
+        (walls["right"], Material("red_wall", (0.65, 0.08, 0.06))),
+        (walls["left"], Material("blue_wall", (0.1, 0.2, 0.6))),
+        (_soup(lay["boxes"]), Material("boxes", (0.7, 0.6, 0.5))),
+        (sides, Material("panel", WHITE)),
+        (emitter, Material("light", (0.0, 0.0, 0.0), (16.0, 14.0, 11.0))),
+    ]
+    cam = Camera((0.0, 1.3, 0.3), (0.15, 2.0, 5.0), (0.0, 1.0, 0.0), 50.0, width, height)
+    return Scene.from_meshes("contact_light", meshes, cam)
