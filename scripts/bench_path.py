@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -37,14 +38,22 @@ def main() -> int:
     ap.add_argument("--settle", type=float, default=3.0, help="seconds to wait after each Mitsuba render")
     ap.add_argument("--repeats", type=int, default=3, help="alternate the renderers this often; keep the fastest time")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    ap.add_argument("--ref-cache", default="results/local/bench_path", help="folder caching the reference (git-ignored)")
     args = ap.parse_args()
     if not mts.available():
         print("mitsuba is not importable (pip install mitsuba); nothing to compare against")
         return 0
 
     scene = get_scene(args.scene, args.res, args.res)
-    ref, t_ref = mts.render(scene, args.ref_spp, seed=12345, max_depth=args.max_depth)
-    print(f"reference: Mitsuba {args.ref_spp} spp in {t_ref:.1f} s")
+    cached = Path(args.ref_cache) / f"ref_{args.scene}_{args.res}_{args.ref_spp}spp_d{args.max_depth}.npy"
+    if cached.exists():
+        ref = np.load(cached)
+        print(f"reference: Mitsuba {args.ref_spp} spp from {cached}")
+    else:
+        ref, t_ref = mts.render(scene, args.ref_spp, seed=12345, max_depth=args.max_depth)
+        print(f"reference: Mitsuba {args.ref_spp} spp in {t_ref:.1f} s")
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        np.save(cached, ref)
     tracer = Tracer(scene)
     render_path(scene, 1, tracer=tracer)  # warm numba caches
     rows = []

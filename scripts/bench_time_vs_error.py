@@ -1,12 +1,24 @@
 #!/usr/bin/env python
-"""Time against error: path tracer, uniform ILFR, covariance-adaptive ILFR (and Mitsuba 3 when importable).
+"""Time against error: path tracer, ILFR uniform, ILFR covariance-adaptive and Mitsuba 3, per scene.
 
-Every method renders the same scene at several budgets in this process (all
-of the machine's cores, as a user would run it); RMSE is measured against a
-high-spp path-traced reference rendered first. Writes one plot and a CSV
-under ``--out`` (default results/time_vs_error/).
+Every method renders each scene (default: the built-in ``indirect_room``,
+where every visible pixel is lit indirectly, and the Cornell box) at a few
+budgets in this process, on all of the machine's cores. RMSE of the full
+image and of the indirect layer is measured against a high-spp path-traced
+reference, rendered as two halves with different seeds: their difference
+estimates the reference's own noise, which is subtracted from each MSE
+(``rmse`` = sqrt(max(0, MSE - noise)); ``rmse_raw`` keeps the plain value).
+The reference is cached under ``--ref-cache`` (git-ignored), so a rerun after
+a change to the reuse methods only renders the methods.
 
-    python scripts/bench_time_vs_error.py [--scene cornell_box] [--res 64] [--ref-spp 4096]
+The verdict per scene: the time the covariance-adaptive ILFR needs to reach
+the path tracer's RMSE at its largest spp, interpolated on its log-log
+curve (extrapolated past its last point at the Monte Carlo rate RMSE ~ t^-1/2),
+divided by the path tracer's time; the goal is <= 0.5.
+
+    python scripts/bench_time_vs_error.py            # 256x256, ref 1024 spp: ~10 min on 2 cores
+    python scripts/bench_time_vs_error.py --quick    # 64x64: ~1-2 min
+    python scripts/bench_time_vs_error.py --scenes indirect_room --spp 16 64 --n 32 128 --no-mitsuba
 """
 
 from __future__ import annotations
@@ -14,73 +26,212 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import math
+import sys
+import time
 from pathlib import Path
 
-from reuse_torch.integrators.adaptive import render_adaptive
+import numpy as np
+
 from reuse_torch.external import mitsuba as mts
+from reuse_torch.integrators.adaptive import render_adaptive
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path
 from reuse_torch.io import atomic_path, atomic_write_text
-from reuse_torch.metrics import rmse
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
+FULL = {"res": 256, "ref_spp": 1024, "spp": [16, 64, 256], "n": [32, 128, 512]}
+QUICK = {"res": 64, "ref_spp": 256, "spp": [4, 16, 64], "n": [8, 32, 128]}
+PT, UNIFORM, ADAPTIVE, MITSUBA = ("path tracer", "ILFR uniform", "ILFR covariance-adaptive", "Mitsuba 3 (scalar_rgb)")
 
-def main() -> None:
+
+def parse(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="cornell_box")
-    ap.add_argument("--res", type=int, default=64)
-    ap.add_argument("--ref-spp", type=int, default=4096)
+    ap.add_argument("--scenes", nargs="+", default=["indirect_room", "cornell_box"])
+    ap.add_argument("--quick", action="store_true", help=f"small sizes: {QUICK}")
+    ap.add_argument("--res", type=int, help=f"image side (default {FULL['res']}, quick {QUICK['res']})")
+    ap.add_argument("--ref-spp", type=int, help="reference spp, rendered as two halves (default 1024, quick 256)")
+    ap.add_argument("--spp", type=int, nargs="+", help="path tracer / Mitsuba budgets (default 16 64 256)")
+    ap.add_argument("--n", type=int, nargs="+", help="ILFR reconstruction rays N per pixel (default 32 128 512)")
+    ap.add_argument("--mp", type=int, default=4, help="ILFR uniform: M_p indirect samples per pixel")
+    ap.add_argument("--m1", type=int, default=1, help="adaptive: M_1 stage-1 samples per pixel")
+    ap.add_argument("--mbar2", type=float, default=3.0, help="adaptive: Mbar_2 mean stage-2 samples per pixel")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-mitsuba", action="store_true", help="leave Mitsuba out even when it is importable")
+    ap.add_argument("--settle", type=float, default=2.0, help="seconds to wait after each Mitsuba render")
     ap.add_argument("--out", default="results/time_vs_error")
-    args = ap.parse_args()
-    scene = get_scene(args.scene, args.res, args.res)
+    ap.add_argument("--ref-cache", default="results/local/time_vs_error", help="where references are cached")
+    args = ap.parse_args(argv)
+    size = QUICK if args.quick else FULL
+    for k in ("res", "ref_spp", "spp", "n"):
+        if getattr(args, k) is None:
+            setattr(args, k, size[k])
+    if args.ref_spp < 2:
+        ap.error("--ref-spp must be >= 2 (two halves)")
+    return args
+
+
+def reference(scene, tracer, spp: int, cache: Path) -> dict[str, np.ndarray]:
+    """Reference layers ``image``, ``indirect`` (mean of two halves) and each layer's noise MSE."""
+    path = cache / f"ref_{scene.name}_{scene.camera.width}x{scene.camera.height}_{spp}spp.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return dict(z)
+    halves = [render_path(scene, spp // 2, seed=10_000 + i, tracer=tracer) for i in range(2)]
+    out = {}
+    for layer in ("image", "indirect"):
+        a, b = (h.layers[layer].numpy() for h in halves)
+        out[layer] = (a + b) / 2
+        out[f"{layer}_noise"] = np.array(np.mean((a - b) ** 2) / 4)  # MSE of the mean of two halves
+    cache.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **out)
+    return out
+
+
+def errors(img: np.ndarray, ind: np.ndarray | None, ref: dict) -> dict:
+    row = {}
+    for layer, x in (("image", img), ("indirect", ind)):
+        key = "rmse" if layer == "image" else "rmse_indirect"
+        if x is None:
+            row[key] = row[f"{key}_raw"] = float("nan")
+            continue
+        mse = float(np.mean((np.asarray(x, np.float64) - ref[layer]) ** 2))
+        row[key] = math.sqrt(max(0.0, mse - float(ref[f"{layer}_noise"])))
+        row[f"{key}_raw"] = math.sqrt(mse)
+    return row
+
+
+def run_scene(name: str, args, log) -> list[dict]:
+    scene = get_scene(name, args.res, args.res)
     tracer = Tracer(scene)
-    render_ilfr(scene, mp=1, n=2, tracer=tracer)  # warm the numba caches
-    ref = render_path(scene, args.ref_spp, seed=10_000, tracer=tracer).image.numpy()
-    budgets = {
-        "path tracer": [(f"{s} spp", lambda s=s, k=0: render_path(scene, s, seed=k, tracer=tracer)) for s in (16, 64, 256)],
-        "ILFR uniform (M_p = 4)": [(f"N = {n}", lambda n=n, k=0: render_ilfr(scene, mp=4, n=n, seed=k, tracer=tracer)) for n in (32, 128, 512)],
-        "ILFR covariance-adaptive (1 + 3)": [(f"N = {n}", lambda n=n, k=0: render_adaptive(scene, "covariance", seed=k, m1=1, mbar2=3, n2=n, tracer=tracer))
-                                             for n in (32, 128, 512)],
-    }
+    small = get_scene(name, 8, 8)  # warm the numba caches (compilation is not rendering time)
+    render_path(small, 1), render_ilfr(small, mp=1, n=2), render_adaptive(small, "covariance", m1=1, mbar2=1, n2=2)
+    t0 = time.perf_counter()
+    ref = reference(scene, tracer, args.ref_spp, Path(args.ref_cache))
+    log(f"{name}: reference {args.ref_spp} spp ready ({time.perf_counter() - t0:.1f} s)")
+    runs = [(PT, s, f"{s} spp", lambda s=s: render_path(scene, s, seed=args.seed, tracer=tracer)) for s in args.spp]
+    runs += [(UNIFORM, n, f"M_p = {args.mp}, N = {n}",
+              lambda n=n: render_ilfr(scene, seed=args.seed, mp=args.mp, n=n, tracer=tracer)) for n in args.n]
+    runs += [(ADAPTIVE, n, f"M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}, N = {n}",
+              lambda n=n: render_adaptive(scene, "covariance", seed=args.seed, m1=args.m1, mbar2=args.mbar2, n2=n,
+                                          tracer=tracer)) for n in args.n]
     rows = []
-    for method, points in budgets.items():
-        for label, fn in points:
-            r = fn()
-            rows.append({"method": method, "budget": label, "time_s": r.metadata["time_s"], "rmse": rmse(r.image, ref)})
-            print(rows[-1])
-    if mts.available():
-        for s in (16, 64, 256):
-            img, t = mts.render(scene, s, seed=s)
-            rows.append({"method": "Mitsuba 3 path (scalar_rgb)", "budget": f"{s} spp", "time_s": t, "rmse": rmse(img, ref)})
-            print(rows[-1])
+    for method, rate, budget, fn in runs:
+        r = fn()
+        rows.append({"scene": name, "method": method, "rate": rate, "budget": budget, "time_s": float(r.metadata["time_s"]),
+                     **errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)})
+        log(_fmt(rows[-1]))
+    if not args.no_mitsuba and mts.available():
+        for s in args.spp:
+            try:
+                img, t = mts.render(scene, s, seed=args.seed + s)
+            except ValueError as e:  # a scene Mitsuba cannot express (two-sided emitters)
+                log(f"{name}: Mitsuba skipped: {e}")
+                break
+            time.sleep(args.settle)  # Mitsuba's pool threads spin for a while after a render
+            rows.append({"scene": name, "method": MITSUBA, "rate": s, "budget": f"{s} spp", "time_s": float(t), **errors(img, None, ref)})
+            log(_fmt(rows[-1]))
+    return rows
+
+
+def _fmt(row: dict) -> str:
+    return (f"{row['scene']:>14} | {row['method']:<26} | {row['budget']:<28} | {row['time_s']:8.2f} s | "
+            f"RMSE {row['rmse']:.5f} | indirect {row['rmse_indirect']:.5f}")
+
+
+def time_to_reach(points: list[dict], target: float, key: str) -> float:
+    """Time at which the curve (time, error) of ``points`` reaches error ``target`` (log-log interpolation;
+    past its best point, at the Monte Carlo rate error ~ t^-1/2). NaN without points."""
+    pts = sorted(((p["time_s"], p[key]) for p in points if p[key] > 0 and math.isfinite(p[key])), key=lambda q: q[0])
+    if not pts:
+        return float("nan")
+    if target >= pts[0][1]:
+        return pts[0][0] * (pts[0][1] / target) ** 2 if target > pts[0][1] else pts[0][0]
+    for (t0, e0), (t1, e1) in zip(pts, pts[1:]):
+        if e1 <= target <= e0 and e1 < e0:
+            a = math.log(e0 / target) / math.log(e0 / e1)
+            return math.exp(math.log(t0) + a * math.log(t1 / t0))
+    t_last, e_last = min(pts, key=lambda q: q[1])
+    return t_last * (e_last / target) ** 2
+
+
+def verdicts(rows: list[dict]) -> list[str]:
+    lines = []
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        pt = [r for r in rows if r["scene"] == scene and r["method"] == PT]
+        ad = [r for r in rows if r["scene"] == scene and r["method"] == ADAPTIVE]
+        if not pt or not ad:
+            continue
+        best = max(pt, key=lambda r: r["rate"])  # the largest spp
+        for key, what in (("rmse", "full-image"), ("rmse_indirect", "indirect")):
+            t = time_to_reach(ad, best[key], key)
+            ratio = t / best["time_s"]
+            verdict = "goal met" if ratio <= 0.5 else f"goal missed by {ratio / 0.5:.2f}x"
+            lines.append(f"- {scene}, {what} RMSE: the path tracer reaches {best[key]:.5f} at {best['budget']} in "
+                         f"{best['time_s']:.1f} s; covariance-adaptive ILFR needs {t:.1f} s, {ratio:.2f}x its time "
+                         f"(goal <= 0.5x: {verdict}).")
+    return lines
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| scene | method | budget | time (s) | RMSE | RMSE indirect |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        ind = "-" if not math.isfinite(r["rmse_indirect"]) else f"{r['rmse_indirect']:.5f}"
+        out.append(f"| {r['scene']} | {r['method']} | {r['budget']} | {r['time_s']:.2f} | {r['rmse']:.5f} | {ind} |")
+    return "\n".join(out)
+
+
+def plot(rows: list[dict], path: Path, title: str) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    fig = Figure(figsize=(10, 4.0 * len(scenes)), dpi=110)
+    FigureCanvasAgg(fig)
+    for i, scene in enumerate(scenes):
+        for j, (key, what) in enumerate((("rmse", "full image"), ("rmse_indirect", "indirect layer"))):
+            ax = fig.add_subplot(len(scenes), 2, 2 * i + j + 1)
+            for method in dict.fromkeys(r["method"] for r in rows):
+                pts = [r for r in rows if r["scene"] == scene and r["method"] == method and r[key] > 0
+                       and math.isfinite(r[key])]
+                if pts:
+                    ax.plot([p["time_s"] for p in pts], [p[key] for p in pts], "o-", label=method)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("render time (s)")
+            ax.set_ylabel(f"RMSE, {what}")
+            ax.set_title(f"{scene}: {what}", fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", bbox_inches="tight")
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    rows = []
+    for name in args.scenes:
+        rows += run_scene(name, args, lambda s: print(s, flush=True))
     out = Path(args.out)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(out / "time_vs_error.csv", buf.getvalue())
-
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6, 4.2), dpi=120)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    for method in dict.fromkeys(r["method"] for r in rows):
-        pts = [r for r in rows if r["method"] == method]
-        ax.plot([p["time_s"] for p in pts], [p["rmse"] for p in pts], "o-", label=method)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("render time (s, 2 cores)")
-    ax.set_ylabel(f"RMSE vs path tracer @ {args.ref_spp} spp")
-    ax.set_title(f"{scene.name} {args.res}x{args.res}: time against error")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    with atomic_path(out / "time_vs_error.png") as tmp:
-        fig.savefig(tmp, format="png", bbox_inches="tight")
-    print(f"wrote {out / 'time_vs_error.png'}")
+    settings = (f"{args.res}x{args.res}, reference: path tracer {args.ref_spp} spp (two halves, noise subtracted), "
+                f"seed {args.seed}, ILFR uniform M_p = {args.mp}, adaptive M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}")
+    lines = verdicts(rows)
+    cmd = "python scripts/bench_time_vs_error.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    atomic_write_text(out / "time_vs_error.md", f"`{cmd.strip()}` ({settings})\n\n{table(rows)}\n\n" + "\n".join(lines) + "\n")
+    plot(rows, out / "time_vs_error.png", settings)
+    print("\n".join(lines))
+    print(f"wrote {out / 'time_vs_error.csv'}, .md and .png")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
