@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import glob
 import os
+import weakref
 
 import llvmlite.binding as llvm
 import numba
@@ -78,7 +79,8 @@ class RtcScene:
     """An Embree scene of the triangle soup ``vertices`` [F, 3, 3] (float64, rounded to float32 as embreex does).
 
     ``handle`` is the RTCScene pointer as an integer, the first argument of
-    :func:`intersect1` and :func:`occluded1`. Freed with the object.
+    :func:`intersect1` and :func:`occluded1`. Freed with the object (keep it
+    alive while a kernel uses its handle).
     """
 
     def __init__(self, vertices: np.ndarray):
@@ -108,15 +110,13 @@ class RtcScene:
         if err:
             raise RuntimeError(f"Embree scene build failed (error {err})")
         self.handle = np.uint64(self._scene)
+        weakref.finalize(self, _release, lib, self._scene, self._device)  # also at interpreter exit, in order
 
-    def __del__(self):
-        lib = _LIB
-        if getattr(self, "_scene", None):
-            lib.rtcReleaseScene(self._scene)
-            self._scene = None
-        if getattr(self, "_device", None):
-            lib.rtcReleaseDevice(self._device)
-            self._device = None
+
+
+def _release(lib: ctypes.CDLL, scene: int, device: int) -> None:
+    lib.rtcReleaseScene(scene)
+    lib.rtcReleaseDevice(device)
 
 
 @numba.njit(cache=True)
