@@ -132,8 +132,9 @@ class Camera:
         pix = np.ascontiguousarray(pixel.numpy(), dtype=np.int64)
         d = np.empty((len(pix), 3))
         _ray_directions(pix, np.ascontiguousarray(jitter.numpy(), dtype=np.float64), *self.ray_constants(), d)
-        o = torch.as_tensor(self.origin, dtype=torch.float64).expand(len(pix), 3)
-        return o.contiguous(), torch.from_numpy(d)
+        o = np.empty((len(pix), 3))
+        o[:] = np.asarray(self.origin, np.float64)  # numpy, not torch: no torch threads per batch of rays
+        return torch.from_numpy(o), torch.from_numpy(d)
 
 
 @numba.njit(cache=True, inline="always")
