@@ -62,6 +62,7 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--settle", type=float, default=2.0, help="seconds to wait after each Mitsuba render")
     ap.add_argument("--out", default="results/time_vs_error")
     ap.add_argument("--ref-cache", default="results/local/time_vs_error", help="where references are cached")
+    ap.add_argument("--replot", action="store_true", help="only redraw the plot from --out's time_vs_error.csv")
     args = ap.parse_args(argv)
     size = QUICK if args.quick else FULL
     for k in ("res", "ref_spp", "spp", "n"):
@@ -189,7 +190,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     from matplotlib.figure import Figure
 
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    fig = Figure(figsize=(10, 4.0 * len(scenes)), dpi=110)
+    fig = Figure(figsize=(10, 4.4 * len(scenes)), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     for i, scene in enumerate(scenes):
         for j, (key, what) in enumerate((("rmse", "full image"), ("rmse_indirect", "indirect layer"))):
@@ -213,10 +214,16 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 def main(argv=None) -> int:
     args = parse(argv)
+    out = Path(args.out)
+    if args.replot:
+        with open(out / "time_vs_error.csv", newline="") as f:
+            rows = [{k: (v if k in ("scene", "method", "budget") else float(v)) for k, v in r.items()} for r in csv.DictReader(f)]
+        title = (out / "time_vs_error.md").read_text().split("` (", 1)[1].split(")\n", 1)[0]
+        plot(rows, out / "time_vs_error.png", title)
+        return 0
     rows = []
     for name in args.scenes:
         rows += run_scene(name, args, lambda s: print(s, flush=True))
-    out = Path(args.out)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
