@@ -40,8 +40,9 @@ def _library_path() -> str:
     import embreex
 
     root = os.path.dirname(os.path.dirname(embreex.__file__))
-    found = sorted(glob.glob(os.path.join(root, "embreex.libs", "libembree4*.so*"))
-                   + glob.glob(os.path.join(os.path.dirname(embreex.__file__), "libembree4*.so*")))
+    here = os.path.dirname(embreex.__file__)
+    found = sorted(p for d in (os.path.join(root, "embreex.libs"), here, os.path.join(here, ".dylibs"))
+                   for pattern in ("libembree4*.so*", "libembree4*.dylib") for p in glob.glob(os.path.join(d, pattern)))
     if not found:
         raise ImportError(f"no libembree4 shared library next to embreex ({root})")
     return found[0]
