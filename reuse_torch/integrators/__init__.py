@@ -5,7 +5,8 @@ plugins (:mod:`reuse_torch.integrators.base` explains how to write one).
 
 - ``path`` (:mod:`.path`): the path-traced reference;
 - ``ilfr`` (:mod:`.ilfr`): indirect light field reconstruction, uniform M_p;
-- ``adaptive`` (:mod:`.adaptive`): two-stage adaptive ILFR driven by a sampler.
+- ``adaptive`` (:mod:`.adaptive`): two-stage adaptive ILFR driven by a sampler;
+- ``photon`` (:mod:`.photon`): photon mapping with final gathering (the seed paper's Fig. 8 baseline).
 """
 
 from __future__ import annotations
@@ -15,8 +16,11 @@ from .adaptive import Adaptive, AdaptiveParams, render_adaptive
 from .base import METHODS, Method, get_method, method_names, register_method
 from .ilfr import Ilfr, IlfrParams, render_ilfr
 from .path import PathParams, PathTracer, render_path
+from .photon import PhotonMapping, PhotonParams, render_photon
 
 __all__ = [
-    "METHODS", "Adaptive", "AdaptiveParams", "Ilfr", "IlfrParams", "Method", "PathParams", "PathTracer", "Render",
+    "METHODS", "Adaptive", "AdaptiveParams", "Ilfr", "IlfrParams", "Method", "PathParams", "PathTracer", "PhotonMapping",
+    "PhotonParams", "Render",
     "get_method", "method_names", "register_method", "render_adaptive", "render_ilfr", "render_path",
+    "render_photon",
 ]
