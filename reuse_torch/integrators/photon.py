@@ -102,23 +102,33 @@ class Gathered:
     matrices: ReuseMatrices | None = None
 
 
-def _block_rays(pixels: np.ndarray, counts: np.ndarray):
-    """The rays of a block: (pixel [R], ray index i [R], slot [R] in the padded [B x Nmax] layout, Nmax)."""
-    nmax = int(counts.max())
+@dataclass
+class GatherRays:
+    """The gather rays of a block of B pixels (R rays, pixel by pixel, ray i of a pixel at counter p 2^24 + i).
+
+    ``local`` [R]: the ray's pixel in the block; ``light`` [R, 3]: emitted +
+    direct light at x; ``nee_y`` [R, 3]: rho_x NEE(y) (0 without a gather hit);
+    ``rows`` [G]: the rays with a gather hit (increasing), ``weights`` their
+    kNN kernel weights K (G CSR rows) and ``rho`` [G, 3] = rho_x rho_y / pi, so
+    w_{p,i,q} = rho K (eq. M9.4).
+    """
+
+    local: np.ndarray
+    light: np.ndarray
+    nee_y: np.ndarray
+    rows: np.ndarray
+    weights: pm.PhotonWeights
+    rho: np.ndarray
+    nonfinite: int
+    knn_s: float
+
+
+def gather_rays(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, pixels: np.ndarray, counts: np.ndarray,
+                key: int, p: PhotonParams) -> GatherRays:
+    """Trace ``counts`` [B] gather rays for each of ``pixels`` [B] (README, Method M9, final gathering)."""
     local = np.repeat(np.arange(len(pixels)), counts)
     i = np.arange(len(local)) - np.repeat(np.cumsum(counts) - counts, counts)
-    return pixels[local], i, local * nmax + i, nmax
-
-
-def _gather_block(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, pixels: np.ndarray, counts: np.ndarray,
-                  key: int, p: PhotonParams, s2: np.ndarray | None):
-    """Gather rays of one block of pixels [B] with counts [B] -> (direct, indirect, terms, mats, stats).
-
-    ``rows`` (the rays with a gather hit) increase, and so do their slots, so
-    the photon weights' CSR rows are already in slot order.
-    """
-    B = len(pixels)
-    pix, i, slot, nmax = _block_rays(pixels, counts)
+    pix = pixels[local]
     sid = torch.from_numpy(pix * SAMPLE_STRIDE + i)
     o_cam, d_cam = scene.camera.generate_rays(torch.from_numpy(pix), rng.uniform(key, sid, 0, 2))
     prim = tracer.intersect(o_cam, d_cam)
@@ -130,36 +140,47 @@ def _gather_block(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, pixels: np.n
     og = tracer.offset_origin(x[valid], nx[valid])
     gh = tracer.intersect(og, dg)
     Ly = path_radiance(scene, tracer, og, dg, key, sid[valid], dim0=10, max_depth=2, estimator="light", first_hits=gh)
-    seen = torch.nonzero(gh.mask).flatten()
-    y, ny, rho_y = _surface_frame(scene, gh.select(seen), dg[seen])
+    y, ny, rho_y = _surface_frame(scene, gh, dg)
+    seen = torch.nonzero(gh.mask & (rho_y.amax(1) > 0)).flatten()  # black surfaces reflect no photon light
+    y, ny, rho_y = y[seen], ny[seen], rho_y[seen]
     t0 = time.perf_counter()
     r_max = None if p.r_max is None else p.r_max * scene.diagonal
     w = pm.estimate_weights(pmap, y.numpy(), ny.numpy(), p.k, r_max, p.kernel, workers=tracer.threads)
     knn_s = time.perf_counter() - t0
-    rows = valid[seen].numpy()  # ray index (into the block's real rays) of each photon estimate
-    nee_y = np.zeros((len(pix), 3))
-    nee_y[valid.numpy()] = (rho_x[valid] * Ly.direct).numpy()
-    ok, bad = zero_nonfinite(light, torch.from_numpy(nee_y))
-    light, nee_y = torch.where(ok[:, None], light, 0.0).numpy(), np.where(ok.numpy()[:, None], nee_y, 0.0)
-    # padded CSR over B x nmax slots: slot s of a real ray with a gather hit holds its photon weights
+    rows = valid[seen].numpy()
+    nee_y = torch.zeros(len(pix), 3, dtype=torch.float64)
+    nee_y[valid] = rho_x[valid] * Ly.direct
+    ok, bad = zero_nonfinite(light, nee_y)
+    light, nee_y = torch.where(ok[:, None], light, 0.0).numpy(), torch.where(ok[:, None], nee_y, 0.0).numpy()
+    rho = torch.where(ok[rows][:, None], rho_x[rows] * rho_y / np.pi, 0.0).numpy()
+    return GatherRays(local, light, nee_y, rows, w, rho, bad, knn_s)
+
+
+def fold_block(g: GatherRays, counts: np.ndarray, pmap: pm.PhotonMap, s2: np.ndarray | None):
+    """A block's gather rays -> (direct [B, 3], indirect [B, 3], terms, matrices) (eq. M9.5).
+
+    The rays are laid out in B x Nmax slots (Nmax: the block's largest count);
+    the slots past a pixel's count are unsupported empty rows, so
+    :func:`~reuse_torch.reuse.matrices.aggregate_pixels` sees N_s = N_p. The
+    slots of ``rows`` increase with them, so the weights' CSR rows are in slot order.
+    """
+    B, nmax = len(counts), int(counts.max())
+    slot = g.local * nmax + (np.arange(len(g.local)) - np.repeat(np.cumsum(counts) - counts, counts))
     S = B * nmax
     cnt = np.zeros(S, np.int64)
-    cnt[slot[rows]] = np.diff(w.ptr)
+    cnt[slot[g.rows]] = np.diff(g.weights.ptr)
     ptr = np.zeros(S + 1, np.int64)
     np.cumsum(cnt, out=ptr[1:])
     rho = np.zeros((S, 3))
-    good = ok.numpy()[rows]
-    rho[slot[rows]] = np.where(good[:, None], (rho_x[valid][seen] * rho_y).numpy() / np.pi, 0.0)
+    rho[slot[g.rows]] = g.rho
     supported = np.zeros(S, bool)
     supported[slot] = True
     empty = (np.zeros(B + 1, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(B, np.int64))
-    mats = aggregate_pixels(ptr, w.photon, w.weight, rho, supported, nmax, pmap.num_photons, empty)
+    mats = aggregate_pixels(ptr, g.weights.photon, g.weights.weight, rho, supported, nmax, pmap.num_photons, empty)
     terms = mats.pixel_terms(pmap.power, s2)
-    local = np.repeat(np.arange(B), counts)
-    direct = pixel_sum(local, light, B) / counts[:, None]
-    indirect = terms.indirect + pixel_sum(local, nee_y, B) / counts[:, None]
-    stats = (len(rows), knn_s, bad, float(w.radius.sum()))
-    return direct, indirect, terms, mats, stats
+    direct = pixel_sum(g.local, g.light, B) / counts[:, None]
+    indirect = terms.indirect + pixel_sum(g.local, g.nee_y, B) / counts[:, None]
+    return direct, indirect, terms, mats
 
 
 def final_gather(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, counts: np.ndarray, seed: int, p: PhotonParams,
@@ -189,11 +210,12 @@ def final_gather(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, counts: np.nd
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(block)) + 1, [P]])
     for p0, p1 in zip(bounds[:-1], bounds[1:]):
         blk = np.arange(p0, p1)
-        d, ind, t, mats, st = _gather_block(scene, tracer, pmap, blk, counts[p0:p1], key, p, s2)
-        direct[p0:p1], indirect[p0:p1] = d, ind
+        g = gather_rays(scene, tracer, pmap, blk, counts[p0:p1], key, p)
+        direct[p0:p1], indirect[p0:p1], t, mats = fold_block(g, counts[p0:p1], pmap, s2)
         terms.assign(slice(p0, p1), t)
         ppx[p0:p1] = mats.length
-        queries, knn_s, bad, radius = queries + st[0], knn_s + st[1], bad + st[2], radius + st[3]
+        queries, knn_s, bad = queries + len(g.rows), knn_s + g.knn_s, bad + g.nonfinite
+        radius += float(g.weights.radius.sum())
         if keep_matrices:
             parts.append(mats)
         progress.update(int(counts[p0:p1].sum()))
