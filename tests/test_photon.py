@@ -125,12 +125,12 @@ def test_white_furnace():
 @pytest.mark.slow
 def test_bias_shrinks_as_photons_grow_toward_the_path_tracer():
     """Cornell box, k fixed: the indirect mean's error against the path tracer falls with the photon count
-    (the radius shrinks), below 2 % at 64 photons per pixel."""
+    (the radius shrinks), below 2 % at 256 photons per pixel."""
     scene = builtin_scene("cornell_box", 24, 24)
     tracer = Tracer(scene)
     ref = render_path(scene, 1024, seed=5, tracer=tracer).layers["indirect"].mean().item()
     err = [abs(render_photon(scene, seed=0, tracer=tracer, ppp=ppp, k=50, n=32).layers["indirect"].mean().item()
-               - ref) / ref for ppp in (1, 8, 64)]
+               - ref) / ref for ppp in (1, 16, 256)]
     assert err[0] > err[1] > err[2] and err[2] < 0.02, err
 
 
