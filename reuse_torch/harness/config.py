@@ -23,7 +23,9 @@ needs no entry here. A complete, commented example::
       spp: 1024                    #   default 1024; also max_depth, rr_depth, estimator (path defaults)
     metrics: [rmse_indirect, rmse] # optional, default [rmse_indirect, relmse_indirect, rmse, relmse]: each of
                                    #   rmse, relmse, mse, ssim, psnr, flip on the image, or with _indirect on the
-                                   #   indirect layer alone (what reuse methods differ in); plots show the first
+                                   #   indirect layer alone (what reuse methods differ in); plots show the first;
+                                   #   rmse, relmse, mse also as <name>[_indirect]_contact: over the
+                                   #   contact/corner pixels only (harness/masks.py)
     executor:                      # optional, default {type: local, workers: <cores>}
       type: local                  #   local: a process pool, one torch thread per worker
       workers: 2                   #   dask: distributed; serial: in this process (debugging)
@@ -77,13 +79,14 @@ from pydantic import Field, field_validator, model_validator
 from ..errors import InputError
 from ..integrators.base import get_method, method_names
 from ..params import Count, Parameters, field_path, kind
+from .masks import MASKED_METRIC_NAMES
 from .sweeps import Point, RunGroup, check_run_count, expand_group, parse_group
 
 #: top-level keys a ``quick:`` section may override
 QUICK_TOP_KEYS = ("seeds", "resolution", "reference", "executor", "metrics")
 #: image metrics by name (:data:`reuse_torch.metrics.IMAGE_METRICS`); ``<name>_indirect`` compares the indirect layers
 METRIC_BASES = ("rmse", "relmse", "mse", "ssim", "psnr", "flip")
-METRIC_NAMES = tuple(f"{m}{s}" for s in ("", "_indirect") for m in METRIC_BASES)
+METRIC_NAMES = tuple(f"{m}{s}" for s in ("", "_indirect") for m in METRIC_BASES) + MASKED_METRIC_NAMES
 #: the default: errors of the indirect layer (what reuse methods differ in) first, the full image beside them
 DEFAULT_METRICS = ("rmse_indirect", "relmse_indirect", "rmse", "relmse")
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..integrators.base import get_method
 from .config import Experiment, Point
+from .masks import attach_masks
 from .runs import RunSpec, reference_id, reference_path, run_paths
 from .tasks import TaskResult, error_text, jsonable
 
@@ -37,12 +38,17 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
     metric with ``_indirect``) the ``indirect`` layers, the part the reuse
     methods reconstruct (direct light is estimated apart and not reused). A
     metric of a layer the run does not have (a plugin method without an
-    indirect layer) is None: not applicable, not a failure.
+    indirect layer) is None: not applicable, not a failure. ``*_contact``
+    metrics use the reference's contact mask (:mod:`.masks`).
     """
     from ..metrics import IMAGE_METRICS as fns
+    from .masks import is_masked, masked_metric
 
     out: dict[str, float | None] = {}
     for n in names:
+        if is_masked(n):  # <metric>[_indirect]_contact: over the reference's contact mask (harness/masks.py)
+            out[n] = masked_metric(n, layers, reference)
+            continue
         fn, _, part = n.partition("_")
         layer = part or "image"
         out[n] = float(fns[fn](layers[layer], reference[layer])) if layer in layers and layer in reference else None
@@ -110,7 +116,7 @@ def load_reference(exp: Experiment, out_root: str | os.PathLike) -> Reference | 
         return None
     if layers["image"].shape[:2] != (exp.resolution[1], exp.resolution[0]):
         return None
-    return Reference(reference_id(exp), path, layers)
+    return Reference(reference_id(exp), path, attach_masks(exp, layers))
 
 
 def write_reference(exp: Experiment, out_root: str | os.PathLike, res: TaskResult) -> Reference:
@@ -122,7 +128,8 @@ def write_reference(exp: Experiment, out_root: str | os.PathLike, res: TaskResul
     meta = {**res.metadata, "reference_id": reference_id(exp), "scene_key": exp.scene_key,
             "git_revision": git_revision()}
     save_image(path.with_suffix(""), res.layers, meta)
-    return Reference(reference_id(exp), path, {k: np.asarray(v, np.float32) for k, v in res.layers.items()})
+    layers = {k: np.asarray(v, np.float32) for k, v in res.layers.items()}
+    return Reference(reference_id(exp), path, attach_masks(exp, layers))
 
 
 def write_run(exp: Experiment, exp_dir: Path, run: RunSpec, res: TaskResult, reference: Reference | None) -> dict:
