@@ -107,6 +107,58 @@ def fig6(pts) -> list[str]:
             f"variance plain {plain['var']:.3g}, recursive {rf['var']:.3g}", "held" if held else "not held"]
 
 
+def seed_errors(exp_dir: Path, metric: str, **want) -> dict[int, float]:
+    """seed -> ``metric`` of the finished runs of the one point whose CSV row matches ``want``."""
+    with open(exp_dir / "results.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] == "ok"
+                and all(str(r.get(k, "")) == str(v) for k, v in want.items())]
+    if len({r["point_id"] for r in rows}) != 1:
+        raise KeyError(f"{len({r['point_id'] for r in rows})} points match {want}")
+    return {int(r["seed"]): float(r[metric]) for r in rows if r.get(metric) not in ("", None)}
+
+
+def paired(a: dict[int, float], b: dict[int, float]) -> tuple[float, float, float, int]:
+    """Paired difference over the common seeds (README, Method M12): (dbar, se_d, z, n), d_s = a_s - b_s."""
+    seeds = sorted(set(a) & set(b))
+    d = np.array([a[s] - b[s] for s in seeds])
+    if len(d) < 2:
+        return math.nan, math.nan, math.nan, len(d)
+    dbar, se = float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d)))
+    return dbar, se, (dbar / se if se > 0 else math.inf * np.sign(dbar)), len(d)
+
+
+def _verdict(z: float) -> str:
+    return "not resolved" if not abs(z) >= 2 else ("lower" if z > 0 else "higher")
+
+
+def fig8(exp_dir: Path) -> list[str]:
+    """Photon mapping (ppp 1, 2; 512 gather rays) against adaptive ILFR (M = 4): paired over seeds, in the
+    contact mask and overall. Held iff ILFR's contact-mask RMSE is lower against both, |z| >= 2."""
+    parts, held = [], True
+    for metric in ("rmse_indirect_contact", "rmse_indirect"):
+        ilfr = seed_errors(exp_dir, metric, method="adaptive", sampler="covariance")
+        for ppp in (1, 2):
+            pm = seed_errors(exp_dir, metric, method="photon", ppp=float(ppp), gather_sampler="uniform")
+            dbar, se, z, n = paired(pm, ilfr)
+            parts.append(f"{metric} photon ppp={ppp} - ILFR = {dbar:+.4g} +- {se:.2g} (z {z:+.1f}, n {n}: ILFR "
+                         f"{_verdict(z)})")
+            if metric == "rmse_indirect_contact":
+                held &= z >= 2
+    uni = seed_errors(exp_dir, "rmse_indirect_contact", method="photon", ppp=2.0, gather_sampler="uniform")
+    cov = seed_errors(exp_dir, "rmse_indirect_contact", method="photon", ppp=2.0, gather_sampler="covariance")
+    dbar, se, z, n = paired(uni, cov)
+    parts.append(f"ours, H_p-allocated gather rays (ppp=2): uniform - covariance = {dbar:+.4g} +- {se:.2g} in the "
+                 f"contact mask (z {z:+.1f}: covariance {_verdict(z)})")
+    return ["; ".join(parts), "held" if held else "not held or not resolved"]
+
+
+#: claims checked from results.csv alone (paired over seeds; no per-point images needed)
+CSV_CLAIMS = {
+    "fig8_photon": ("Fig. 8: adaptive ILFR (M = 4) below photon mapping + final gathering (ppp 1, 2) "
+                    "at contacts and corners, comparable time", fig8),
+}
+
+
 CLAIMS = {
     "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
@@ -124,16 +176,19 @@ def main() -> int:
     args = ap.parse_args()
     lines = ["| experiment | claim | measured | outcome |", "|---|---|---|---|"]
     missing = []
-    for name, (claim, check) in CLAIMS.items():
+    checks = [(name, claim, lambda d, c=check: c(points(d)), True) for name, (claim, check) in CLAIMS.items()]
+    checks += [(name, claim, check, False) for name, (claim, check) in CSV_CLAIMS.items()]
+    for name, claim, evaluate, needs_images in checks:
         exp_dir = Path(args.root) / f"{name}{args.suffix}"
-        if not (exp_dir / "results.csv").exists() or not any((exp_dir / "images").glob("*.exr")):
+        no_images = needs_images and not any((exp_dir / "images").glob("*.exr"))
+        if not (exp_dir / "results.csv").exists() or no_images:
             # the per-point EXRs (mean and variance over seeds) are not committed: the experiment must run here
             quick = " --quick" if args.suffix == "_quick" else ""
             missing.append(f"reuse-torch run configs/{name}.yaml{quick} --out {args.root}")
             lines.append(f"| {name}{args.suffix} | {claim} | not run here | - |")
             continue
         try:
-            measured, outcome = check(points(exp_dir))
+            measured, outcome = evaluate(exp_dir)
         except (KeyError, ValueError) as e:
             measured, outcome = f"cannot evaluate: {e}", "-"
         lines.append(f"| {name}{args.suffix} | {claim} | {measured} | {outcome} |")
