@@ -10,8 +10,9 @@ the resolution only, and is computed once with the reference.
 
 Masked metrics are named ``<metric>[_indirect]_contact`` (``rmse_contact``,
 ``rmse_indirect_contact``, ...) and are the base metric over the masked pixels;
-:func:`attach_masks` adds the mask to the reference layers
-(``contact_mask``, [H, W] bool, in memory) when an experiment asks for one.
+:func:`reuse_torch.harness.records.attach_masks` adds the mask to the
+reference layers (``contact_mask``, [H, W] bool, in memory) when an
+experiment asks for one.
 """
 
 from __future__ import annotations
@@ -65,13 +66,3 @@ def masked_metric(name: str, layers: dict, reference: dict) -> float | None:
         return float("nan")
     x, y = (np.asarray(a, np.float64)[m] for a in (layers[layer], reference[layer]))
     return float(MASKABLE[base](x, y))
-
-
-def attach_masks(exp, layers: dict) -> dict:
-    """``layers`` with the contact mask added when one of ``exp.metrics`` needs it (computed from the scene)."""
-    if MASK_LAYER in layers or not any(is_masked(m) for m in exp.metrics):
-        return layers
-    from .tasks import _scene_and_tracer
-
-    scene, tracer = _scene_and_tracer(exp.scene_spec, exp.resolution[0], exp.resolution[1], 1)
-    return {**layers, MASK_LAYER: contact_mask(scene, tracer)}

@@ -21,9 +21,9 @@ import numpy as np
 
 from ..integrators.base import get_method
 from .config import Experiment, Point
-from .masks import attach_masks
+from .masks import MASK_LAYER, contact_mask, is_masked
 from .runs import RunSpec, reference_id, reference_path, run_paths
-from .tasks import TaskResult, error_text, jsonable
+from .tasks import TaskResult, _scene_and_tracer, error_text, jsonable
 
 
 def samples_spent(p: Point, metadata: dict, exp: Experiment) -> int | None:
@@ -42,7 +42,7 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
     metrics use the reference's contact mask (:mod:`.masks`).
     """
     from ..metrics import IMAGE_METRICS as fns
-    from .masks import is_masked, masked_metric
+    from .masks import masked_metric
 
     out: dict[str, float | None] = {}
     for n in names:
@@ -53,6 +53,14 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
         layer = part or "image"
         out[n] = float(fns[fn](layers[layer], reference[layer])) if layer in layers and layer in reference else None
     return out
+
+
+def attach_masks(exp: Experiment, layers: dict) -> dict:
+    """``layers`` with the contact mask (:mod:`.masks`) added when one of ``exp.metrics`` needs it."""
+    if MASK_LAYER in layers or not any(is_masked(m) for m in exp.metrics):
+        return layers
+    scene, tracer = _scene_and_tracer(exp.scene_spec, exp.resolution[0], exp.resolution[1], 1)
+    return {**layers, MASK_LAYER: contact_mask(scene, tracer)}
 
 
 def load_record(exp_dir: Path, run_id: str) -> dict | None:
