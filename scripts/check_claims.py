@@ -149,7 +149,38 @@ def fig8(exp_dir: Path) -> list[str]:
     dbar, se, z, n = paired(uni, cov)
     parts.append(f"ours, H_p-allocated gather rays (ppp=2): uniform - covariance = {dbar:+.4g} +- {se:.2g} in the "
                  f"contact mask (z {z:+.1f}: covariance {_verdict(z)})")
+    bias = mean_image_bias(exp_dir)
+    if bias:
+        with open(exp_dir / "results.csv") as f:
+            label = {r["point_id"]: (f"ILFR {r['sampler']}" if r["method"] == "adaptive" else
+                                     f"photon ppp={float(r['ppp']):g} {r['gather_sampler']}") for r in csv.DictReader(f)}
+        parts.append("seed-mean indirect error, contact mask / outside: " + ", ".join(
+            f"{label.get(pid, pid)} {a:+.2g} / {b:+.2g}" for pid, (a, b) in bias.items()))
     return ["; ".join(parts), "held" if held else "not held or not resolved"]
+
+
+def mean_image_bias(exp_dir: Path) -> dict[str, tuple[float, float]] | None:
+    """point_id -> (mean error of the seed-mean indirect image in the contact mask, outside it), or None
+    without the per-point EXRs and the cached reference (they are not committed)."""
+    import json
+
+    from reuse_torch.harness import load_config
+    from reuse_torch.harness.masks import MASK_LAYER
+    from reuse_torch.harness.records import attach_masks
+
+    report = json.loads((exp_dir / "report.json").read_text())
+    ref_path = exp_dir / report["reference"]["file"]
+    images = sorted((exp_dir / "images").glob("*.exr"))
+    if not ref_path.is_file() or not images:
+        return None
+    exp = load_config(Path(report["config"]), quick=report["quick"])
+    ref = attach_masks(exp, read_exr(ref_path)[0])
+    m, y = ref[MASK_LAYER], ref["indirect"].astype(np.float64)
+    out = {}
+    for f in images:
+        x = read_exr(f)[0]["indirect"].astype(np.float64)
+        out[f.stem] = (float((x[m] - y[m]).mean()), float((x[~m] - y[~m]).mean()))
+    return out
 
 
 #: claims checked from results.csv alone (paired over seeds; no per-point images needed)
