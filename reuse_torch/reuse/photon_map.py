@@ -31,6 +31,7 @@ photon q uses (q + u) / n on the cdf), 1-2 the point, 3-4 the direction,
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -124,8 +125,6 @@ def trace_photons(scene: Scene, tracer: Tracer, count: int, seed: int, min_bounc
     q = min(1, max_c rho_c) and goes on with power Phi rho / q in a cosine
     direction on the side it arrived from.
     """
-    import time
-
     t0 = time.perf_counter()
     key = rng.stream_key(seed, tag)
     o, d, power, _ = emit(scene, tracer, count, key)
