@@ -227,3 +227,25 @@ def test_cli_renders_photon_and_validates_its_parameters(tmp_path, capsys):
         except SystemExit as e:  # argparse's own check of a flag's choices
             rc = e.code
         assert rc == 2 and needle in capsys.readouterr().err
+
+
+def test_predicted_variance_matches_the_spread_over_photon_seeds(cornell8):
+    """Gather rays held fixed, photons re-shot with 24 seeds: (V + C) / N^2 with Var[Phi_q] = Phi_q^2
+    (Campbell's theorem) predicts the per-pixel variance of the indirect image; it ignores the randomness of
+    the kNN radius, so the check is on the median ratio and a factor of 3 per pixel (it fails by orders of
+    magnitude for Var[Phi] = Phi or 0). Measured at 16x16 and 32 seeds: median 0.78-0.81."""
+    scene, tracer = cornell8
+    P = scene.camera.num_pixels
+    p = PhotonParams(ppp=8.0, n=8, variance_maps=True)
+    vals, preds = [], []
+    for s in range(24):
+        pmap = pm.trace_photons(scene, tracer, p.photons(P), seed=100 + s)
+        g = final_gather(scene, tracer, pmap, np.full(P, p.n), 0, p)
+        vals.append(g.indirect)
+        preds.append(g.terms.predicted_variance(np.full(P, float(p.n))))
+    measured = np.var(np.array(vals), axis=0, ddof=1).mean(1)
+    predicted = np.mean(preds, axis=0).mean(1)
+    ok = predicted > 0
+    ratio = predicted[ok] / np.maximum(measured[ok], 1e-300)
+    assert ok.sum() > 40 and 0.5 < np.median(ratio) < 1.5, np.median(ratio)
+    assert np.mean((ratio > 1 / 3) & (ratio < 3)) > 0.85
