@@ -21,8 +21,6 @@ import csv
 import io
 from pathlib import Path
 
-import numpy as np
-
 from reuse_torch.integrators.adaptive import render_adaptive
 from reuse_torch.integrators.ilfr import render_ilfr
 from reuse_torch.integrators.path import render_path
@@ -32,20 +30,7 @@ from reuse_torch.metrics import rmse
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
-
-def embree_rays_per_s(tracer: Tracer, scene, rays: int = 2_000_000) -> float:
-    """Raw embreex closest-hit rays/s on random rays inside the scene, both threads (as bench_ilfr.py)."""
-    lo, hi = scene.bounds
-    rs = np.random.default_rng(0)
-    o = rs.uniform(lo + 0.05, hi - 0.05, (rays, 3)).astype(np.float32)
-    d = rs.normal(size=(rays, 3)).astype(np.float32)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    tracer._map(lambda s: tracer._embree.run(o[s], d[s], output=1), rays)
-    import time
-
-    t0 = time.perf_counter()
-    tracer._map(lambda s: tracer._embree.run(o[s], d[s], output=1), rays)
-    return rays / (time.perf_counter() - t0)
+from bench_ilfr import embree_rays_per_s  # the same raw-Embree measurement (scripts/ is on sys.path)
 
 
 def throughput(scene, tracer: Tracer, ppp: float, n: int) -> dict:
