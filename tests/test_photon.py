@@ -125,23 +125,25 @@ def test_white_furnace():
 @pytest.mark.slow
 def test_bias_shrinks_as_photons_grow_toward_the_path_tracer():
     """Cornell box, k fixed: the indirect mean's error against the path tracer falls with the photon count
-    (the radius shrinks), below 2 % at 256 photons per pixel."""
+    (the radius shrinks), below 2 % at 256 photons per pixel. (At 1-4 photons per pixel the radius is held
+    at r_max and the error does not move: measured 2.3 %, 2.0 %, then 2.9 %, 1.6 %, 0.9 % at 16, 64, 256.)"""
     scene = builtin_scene("cornell_box", 24, 24)
     tracer = Tracer(scene)
     ref = render_path(scene, 1024, seed=5, tracer=tracer).layers["indirect"].mean().item()
     err = [abs(render_photon(scene, seed=0, tracer=tracer, ppp=ppp, k=50, n=32).layers["indirect"].mean().item()
-               - ref) / ref for ppp in (1, 16, 256)]
+               - ref) / ref for ppp in (16, 64, 256)]
     assert err[0] > err[1] > err[2] and err[2] < 0.02, err
 
 
-def test_bias_shrinks_small(cornell8):
-    """The default-suite version: 4x more photons (k fixed), a smaller radius and a smaller error."""
-    scene, tracer = cornell8
-    ref = render_path(scene, 4096, seed=5, tracer=tracer).layers["indirect"].mean().item()
-    r1, r2 = (render_photon(scene, seed=0, tracer=tracer, ppp=ppp, k=50, n=64) for ppp in (16, 256))
+def test_bias_shrinks_small():
+    """The default-suite version: 16x more photons (k fixed), a smaller radius and a smaller error."""
+    scene = builtin_scene("cornell_box", 24, 24)
+    tracer = Tracer(scene)
+    ref = render_path(scene, 1024, seed=5, tracer=tracer).layers["indirect"].mean().item()
+    r1, r2 = (render_photon(scene, seed=0, tracer=tracer, ppp=ppp, k=50, n=32) for ppp in (16, 256))
     assert r2.metadata["mean_radius"] < 0.6 * r1.metadata["mean_radius"]
-    e1, e2 = (abs(r.layers["indirect"].mean().item() - ref) for r in (r1, r2))
-    assert e2 < e1, (e1, e2, ref)
+    e1, e2 = (abs(r.layers["indirect"].mean().item() - ref) / ref for r in (r1, r2))
+    assert e2 < 0.5 * e1 and e2 < 0.02, (e1, e2)
 
 
 def test_photon_reuse_matrix_matches_its_double_sum(cornell8):

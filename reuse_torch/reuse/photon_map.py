@@ -10,8 +10,8 @@ direct light being NEE's) every hit on a non-black surface is stored.
 
 The estimate at a point y with normal n_y uses the k nearest photons
 (scipy's ``cKDTree``): r = distance to the k-th (or r_max when fewer than k lie
-within r_max); the photons strictly inside r and on the same side
-(n_q . n_y > 0) enter with a normalised kernel weight K(d; r), so
+within r_max); the photons strictly inside r and not facing away
+(n_q . n_y > -1/2) enter with a normalised kernel weight K(d; r), so
 
     E(y) ~ sum_q K(d_q; r) Phi_q,       L_pm(y) = rho_y / pi E(y)        (M9.2)
 
@@ -188,8 +188,10 @@ def estimate_weights(pmap: PhotonMap, points: np.ndarray, normals: np.ndarray, k
 
     r = distance to the k-th nearest photon, which is left out (see the module
     docstring); with fewer than k photons within ``r_max``, r = r_max and all
-    of them count. Photons on the other side (n_q . n_y <= 0) get no weight
-    but still count toward the k.
+    of them count. Photons on a surface facing the other way (n_q . n_y <= -1/2,
+    e.g. the back of a thin wall) get no weight but still count toward the k;
+    photons on a perpendicular surface count, as in Jensen's sphere estimate:
+    at a concave edge they make up for the part of the disk off the surface.
     """
     R = len(points)
     Q = pmap.num_photons
@@ -205,7 +207,7 @@ def estimate_weights(pmap: PhotonMap, points: np.ndarray, normals: np.ndarray, k
     use = found.copy()
     use[full, -1] = False  # the k-th photon sets r and is left out
     safe = np.where(found, idx, 0)
-    use &= np.einsum("rkc,rc->rk", pmap.normal[safe], normals) > 0
+    use &= np.einsum("rkc,rc->rk", pmap.normal[safe], normals) > -0.5
     use &= (dist < radius[:, None]) & (radius[:, None] > 0)
     rows, cols = np.nonzero(use)
     w = kernel_weight(dist[rows, cols], radius[rows], kernel)
