@@ -235,7 +235,7 @@ def test_predicted_variance_matches_the_spread_over_photon_seeds(cornell8):
     """Gather rays held fixed, photons re-shot with 24 seeds: (V + C) / N^2 with Var[Phi_q] = Phi_q^2
     (Campbell's theorem) predicts the per-pixel variance of the indirect image; it ignores the randomness of
     the kNN radius, so the check is on the median ratio and a factor of 3 per pixel (it fails by orders of
-    magnitude for Var[Phi] = Phi or 0). Measured at 16x16 and 32 seeds: median 0.78-0.81."""
+    magnitude for Var[Phi] = Phi or 0). Measured at 16x16 and 32 seeds: median 0.69-0.87."""
     scene, tracer = cornell8
     P = scene.camera.num_pixels
     p = PhotonParams(ppp=8.0, n=8, variance_maps=True)
