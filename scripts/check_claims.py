@@ -37,6 +37,8 @@ PAPER = {
     "fig5_samplers": "RMSE: covariance < geometric < contrast < entropy < SURE = uniform",
     "fig6_recursive": "adaptive alone lowest RMSE; recursive filtering lowers variance but adds bias",
     "fig7_aaf": "RMSE adaptive 0.0391 vs uniform M_p = 1 / 1.5 / 2.8: 0.0398 / 0.0397 / 0.0396 (at M_p = 2.8's time)",
+    "fig8_photon": "ILFR adaptive removes the corner artifacts of photon reuse at 512 gather rays, comparable time "
+                   "(shown in images, no numbers)",
 }
 
 
@@ -83,6 +85,8 @@ def equivalent(e: Estimate, tol: float = math.log(1.25)) -> str:
 def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
     """Var(a) ~ Var(b) + Var(c); the split measured from the N-scaling Var(N) = V/N + C per M_p."""
     a, b, c = ev.find(mp=1, n=128), ev.find(mp=16, n=128), ev.find(mp=1, n=1024)
+    if not all(p.has_images() for p in ev.points.values()):
+        return [f"every sub-claim of Fig. 2 {NEEDS_IMAGES}"], "not resolved"
     seeds = sorted(set(a.rows) & set(b.rows) & set(c.rows))
     pick = lambda p: p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]]  # noqa: E731
     abc = np.stack([pick(a), pick(b), pick(c)], axis=1)
@@ -121,6 +125,19 @@ def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
     return lines, combine(verdicts)
 
 
+#: experiments with sub-claims read from the per-seed images (runs/*.exr, not committed)
+IMAGE_CLAIMS = {"fig2_variance_split", "fig3_uniform_vs_adaptive", "fig6_recursive", "fig7_aaf"}
+NEEDS_IMAGES = "needs the per-seed images runs/*.exr (not committed): run the experiment here"
+
+
+def from_images(fn, *args):
+    """A sub-claim read from per-seed images: ``fn(*args)``, or a note (and no verdict) when they are not here."""
+    try:
+        return fn(*args)
+    except FileNotFoundError:
+        return None
+
+
 def hp_predicts_variance(p: PointEvidence, threshold: float = 0.5) -> tuple[str, str]:
     """Rank correlation of the mean H_p map with the measured indirect variance map, jackknifed; claim rho > threshold."""
     h, ind = p.images("heuristic"), p.images("indirect").mean(axis=-1)  # [S, H, W]: H_p is one channel
@@ -137,12 +154,17 @@ def fig3(ev):
     ad = ev.find(method="adaptive", sampler="covariance")
     subs = [lower(ad, u4, "adaptive vs uniform M=4 (equal samples)"),
             lower(ad, u5, "adaptive vs uniform M=5 (equal time)")]
+    missing = False
     for name, u in (("M=4", u4), ("M=5", u5)):
-        e = variance_ratio(ad, u)
-        subs.append((f"indirect variance adaptive / uniform {name}: {ratio_text(e)}", verdict(e.z)))
+        e = from_images(variance_ratio, ad, u)
+        if e is not None:
+            subs.append((f"indirect variance adaptive / uniform {name}: {ratio_text(e)}", verdict(e.z)))
+        missing |= e is None
+    hp = from_images(hp_predicts_variance, u4)
+    subs += [hp] if hp else []
     t = paired_difference(ad.metric("time_s"), u5.metric("time_s"))
-    subs.append(hp_predicts_variance(u4))
     lines = [s for s, _ in subs] + [f"time uniform M=5 - adaptive: {t.text('.2f')} s (equal time needs workers: 1)"]
+    lines += [f"variance ratios or the H_p map: {NEEDS_IMAGES}"] if missing or not hp else []
     return lines, combine([v for _, v in subs])
 
 
@@ -187,7 +209,9 @@ def fig6(ev):
     adrf = ev.find(method="adaptive", recursive_passes=1)
     subs = [lower(ad, p, f"adaptive vs {n}") for n, p in (("plain", plain), ("recursive", rf), ("adaptive + recursive", adrf))]
     ref = ev.reference()
-    if ref is not None and "indirect" in ref:
+    if not all(p.has_images() for p in (plain, rf)):
+        subs.append((f"bias^2 and variance: {NEEDS_IMAGES}", None))
+    elif ref is not None and "indirect" in ref:
         rvar = ref.get("indirect_variance")
         seeds = sorted(set(plain.rows) & set(rf.rows))
         both = np.stack([plain.images("indirect")[[sorted(plain.rows).index(s) for s in seeds]],
@@ -200,8 +224,8 @@ def fig6(ev):
         ve = variance_ratio(rf, plain)
         subs.append((f"variance recursive / plain: {ratio_text(ve)}", verdict(ve.z)))
     else:
-        subs.append(("bias^2: the reference EXR is not here (run the experiment here)", "not resolved"))
-    return [s for s, _ in subs], combine([v for _, v in subs])
+        subs.append(("bias^2: the reference EXR is not here (run the experiment here)", None))
+    return [s for s, _ in subs], combine([v for _, v in subs if v])
 
 
 def window_mse(p: PointEvidence, reference: np.ndarray, radius: int) -> dict[int, float]:
@@ -229,7 +253,9 @@ def fig7(ev):
            if p.row["method"] == "aaf" and p.row.get("mp") not in (None, "") and float(p.row["mp"]) == float(mp)}
     subs = [lower(ad, u, f"covariance-guided vs uniform M_p = {mp}") for mp, u in uni.items()]
     ref = ev.reference()
-    if ref is not None and "indirect" in ref and ad.row.get("radius"):
+    if not ad.has_images():
+        subs.append((f"window-mean error: {NEEDS_IMAGES}", None))
+    elif ref is not None and "indirect" in ref and ad.row.get("radius"):
         r = int(float(ad.row["radius"]))
         wa = window_mse(ad, ref["indirect"], r)
         for mp in ("1.5", "2.8"):
@@ -238,7 +264,41 @@ def fig7(ev):
                 subs.append((f"window-mean MSE (R = {r}) vs uniform M_p = {mp}: {d.text()}", verdict(d.z)))
     t = paired_difference(ad.metric("time_s"), uni["2.8"].metric("time_s")) if "2.8" in uni else None
     lines = [s for s, _ in subs] + ([f"time uniform M_p = 2.8 - adaptive: {t.text('.2f')} s"] if t else [])
-    return lines, combine([v for _, v in subs])
+    return lines, combine([v for _, v in subs if v])
+
+
+def find_float(ev: ExperimentEvidence, key: str, value: float, **want) -> PointEvidence:
+    """The one point matching ``want`` whose ``key`` column equals ``value`` as a number ("1" = "1.0")."""
+    hits = [p for p in ev.points.values() if all(str(p.row.get(k, "")) == str(v) for k, v in want.items())
+            and p.row.get(key) not in (None, "") and float(p.row[key]) == float(value)]
+    if len(hits) != 1:
+        raise KeyError(f"{len(hits)} points of {ev.exp_dir.name} match {want}, {key} = {value}")
+    return hits[0]
+
+
+def lower_on(a: PointEvidence, b: PointEvidence, metric: str, what: str) -> tuple[str, str]:
+    """Sub-claim "a has lower ``metric`` than b", paired over seeds (from results.csv)."""
+    d = paired_difference(a.metric(metric), b.metric(metric))
+    return f"{what}: {metric}(b) - {metric}(a) = {d.text()}", verdict(d.z)
+
+
+def fig8(ev):
+    """Adaptive ILFR (M = 4) against photon mapping (1, 2 photons per pixel; 512 gather rays), contact mask and all."""
+    ilfr = ev.find(method="adaptive", sampler="covariance")
+    subs = []
+    for metric in ("rmse_indirect_contact", "rmse_indirect"):
+        for ppp in (1, 2):
+            pm = find_float(ev, "ppp", ppp, method="photon", gather_sampler="uniform")
+            subs.append(lower_on(ilfr, pm, metric, f"adaptive ILFR vs photon ppp = {ppp}"))
+    lines = [s for s, _ in subs]
+    try:  # ours: the covariance heuristic allocating gather rays (reported, not part of the paper's claim)
+        uni = find_float(ev, "ppp", 2, method="photon", gather_sampler="uniform")
+        cov = find_float(ev, "ppp", 2, method="photon", gather_sampler="covariance")
+        lines.append("ours (not the paper's): " + lower_on(cov, uni, "rmse_indirect_contact",
+                                                          "H_p-allocated vs uniform gather rays, ppp = 2")[0])
+    except KeyError:
+        pass
+    return lines, combine([v for _, v in subs[:2]])  # the claim is about the contact mask
 
 
 CLAIMS = {
@@ -248,6 +308,8 @@ CLAIMS = {
     "fig5_samplers": ("Fig. 5: covariance sampler lowest error at equal budget", fig5),
     "fig6_recursive": ("Fig. 6: adaptive alone lowest error; recursive filtering smooths but adds bias", fig6),
     "fig7_aaf": ("Fig. 7: covariance-guided AAF below uniform AAF (M_p = 1, 1.5, 2.8)", fig7),
+    "fig8_photon": ("Fig. 8: adaptive ILFR (M = 4) below photon mapping + final gathering (1, 2 photons per pixel) "
+                    "at contacts and corners", fig8),
 }
 
 
@@ -271,12 +333,15 @@ def main() -> int:
     for name, (claim, _) in CLAIMS.items():
         exp_dir = Path(args.root) / f"{name}{args.suffix}"
         runs = list((exp_dir / "runs").glob("*.exr")) if (exp_dir / "runs").is_dir() else []
-        if not (exp_dir / "results.csv").exists() or not runs:
+        if not (exp_dir / "results.csv").exists():
             quick = " --quick" if args.suffix == "_quick" else ""
             missing.append(f"reuse-torch run configs/{name}.yaml{quick} --out {args.root}")
             lines.append(f"| {name}{args.suffix} | {claim} | {PAPER.get(name, '')} | not run here | - |")
             continue
         measured, outcome = check(name, exp_dir)
+        if not runs and name in IMAGE_CLAIMS:
+            quick = " --quick" if args.suffix == "_quick" else ""
+            missing.append(f"reuse-torch run configs/{name}.yaml{quick} --out {args.root}")
         lines.append(f"| {name}{args.suffix} | {claim} | {PAPER.get(name, '')} | {'<br>'.join(measured)} | {outcome} |")
     text = "\n".join(lines) + "\n"
     print(text)

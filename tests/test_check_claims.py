@@ -63,8 +63,10 @@ def test_fig3_not_resolved_when_methods_are_equal(claims, tmp_path):
     assert outcome != "held" and outcome != "not held", measured
 
 
-def test_missing_images_are_named(claims, tmp_path):
+def test_missing_images_leave_the_csv_subclaims(claims, tmp_path):
+    """Without the per-seed EXRs the paired MSE sub-claims still come from results.csv; the rest say what they need."""
     exp = fig3_folder(tmp_path, 0.07)
     next((exp / "runs").glob("ad-s0.exr")).unlink()
     measured, outcome = claims.check("fig3_uniform_vs_adaptive", exp)
-    assert outcome == "-" and "ad-s0.exr" in measured[0]
+    assert outcome == "held", measured  # the two MSE sub-claims hold; the image ones are left out
+    assert any("runs/*.exr" in m for m in measured) and not any("variance adaptive" in m for m in measured)

@@ -8,6 +8,7 @@ plugins (:mod:`reuse_torch.integrators.base` explains how to write one).
 - ``adaptive`` (:mod:`.adaptive`): two-stage adaptive ILFR driven by a sampler;
 - ``aaf`` (:mod:`.aaf`): axis-aligned filtering of indirect light (Mehta's or a fixed window);
 - ``aaf_adaptive`` (:mod:`.aaf_adaptive`): covariance-guided AAF on the same two-stage scheme.
+- ``photon`` (:mod:`.photon`): photon mapping with final gathering (the seed paper's Fig. 8 baseline).
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ from .adaptive import Adaptive, AdaptiveParams, render_adaptive
 from .base import METHODS, Method, get_method, method_names, register_method
 from .ilfr import Ilfr, IlfrParams, render_ilfr
 from .path import PathParams, PathTracer, render_path
+from .photon import PhotonMapping, PhotonParams, render_photon
 
 __all__ = [
-    "METHODS", "Aaf", "AafAdaptive", "AafAdaptiveParams", "AafParams", "Adaptive", "AdaptiveParams", "Ilfr", "IlfrParams", "Method", "PathParams", "PathTracer", "Render",
+    "METHODS", "Aaf", "AafAdaptive", "AafAdaptiveParams", "AafParams", "Adaptive", "AdaptiveParams", "Ilfr", "IlfrParams",
+    "Method", "PathParams", "PathTracer", "PhotonMapping", "PhotonParams", "Render",
     "get_method", "method_names", "register_method", "render_aaf", "render_aaf_adaptive", "render_adaptive", "render_ilfr",
-    "render_path",
+    "render_path", "render_photon",
 ]
