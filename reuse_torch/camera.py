@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 
@@ -133,3 +134,31 @@ class Camera:
         d = d / torch.linalg.norm(d, dim=1, keepdim=True)
         o = torch.as_tensor(self.origin, dtype=torch.float64).expand_as(d)
         return o.contiguous(), d
+
+    def rays_numpy(self, pixel: np.ndarray, jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`generate_rays` on numpy arrays in one fused numba kernel (same formulas).
+
+        pixel: [R] int64; jitter: [R, 2] float64 (may be a column slice). Returns
+        origins [R, 3] and unit directions [R, 3], float64; equal to
+        :meth:`generate_rays` up to the rounding of the norm.
+        """
+        right, up, fwd = self.frame()
+        d = np.empty((len(pixel), 3))
+        _pinhole_kernel(np.ascontiguousarray(pixel, np.int64), jitter, self.width, self.height,
+                        math.tan(math.radians(self.fov_y_deg) / 2), self.width / self.height, right, up, fwd, d)
+        return np.broadcast_to(np.asarray(self.origin, np.float64), d.shape).copy(), d
+
+
+@numba.njit(cache=True, parallel=True)
+def _pinhole_kernel(pixel, jitter, width, height, tan_half, aspect, right, up, fwd, d):
+    """d[r] = normalize(fwd + sx right + sy up) through pixel[r] + jitter[r] (see Camera.generate_rays)."""
+    for r in numba.prange(pixel.shape[0]):
+        x = np.float64(pixel[r] % width) + jitter[r, 0]
+        y = np.float64(pixel[r] // width) + jitter[r, 1]
+        sx = (2.0 * x / width - 1.0) * tan_half * aspect
+        sy = (1.0 - 2.0 * y / height) * tan_half
+        dx = fwd[0] + sx * right[0] + sy * up[0]
+        dy = fwd[1] + sx * right[1] + sy * up[1]
+        dz = fwd[2] + sx * right[2] + sy * up[2]
+        nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        d[r, 0], d[r, 1], d[r, 2] = dx / nrm, dy / nrm, dz / nrm

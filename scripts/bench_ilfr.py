@@ -1,17 +1,24 @@
 #!/usr/bin/env python
-"""ILFR reconstruction throughput, peak memory, and the cost of the heuristic pass.
+"""ILFR throughput: the parts of a reconstruction ray beside raw Embree, peak memory, and scaling.
 
-On the built-in Cornell box at 256x256: full renders at M_p = 1 and 8 with
-N = 512, reporting reconstruction rays per second (pass 2), the ratio to raw
-Embree closest-hit throughput measured in the same run on the same machine
-state, peak resident memory, and the time of a heuristic pass (M_1 = 1,
-N_1 = 16) as a fraction of the final render. Then the product
-I_indirect = A psi / N_s on the reuse matrices of one reconstruction
-(M_p = the first --mp, N = --product-n), timed both ways side by side: the
-fused numba kernel (ReuseMatrices.apply, which also forms H_p in the same
-pass) and torch sparse CSR (ReuseMatrices.apply_torch, one torch.mv per channel).
+Everything is measured in one run, on one machine state (README, Method M13):
 
-    python scripts/bench_ilfr.py [--res 256] [--n 512] [--mp 1 8] [--product-n 64]
+1. raw Embree (embreex, both threads) closest-hit and occlusion rays/s on
+   random rays inside the scene;
+2. per scene (default: the Cornell box and ``boxes_room`` at 256x256,
+   M_p = 4, N = 512): pass 1, radii, pass 2 and the heuristic pass (M_1 = 1,
+   N_1 = 16, mask + pass 1 + radii + reconstruction) timed; pass 2 in
+   reconstruction rays/s and as a fraction of raw Embree; the parts of one
+   reconstruction ray (``Reconstruction.timings``) in ns per ray per core,
+   i.e. wall time x cores / rays;
+3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
+   N = 512 (run in a fresh process, so earlier renders do not count);
+4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
+   N = 64 and N from 64 to 1024 at 128x128, as ns per ray per core (linear
+   scaling: a flat column).
+
+    python scripts/bench_ilfr.py [--scenes cornell_box boxes_room] [--res 256] [--n 512] [--mp 4]
+                                 [--memory] [--scaling] [--json out.json]
 """
 
 from __future__ import annotations
@@ -19,103 +26,149 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
 import torch
 
-from reuse_torch.integrators.ilfr import reconstruct, render_ilfr, sample_indirect
+from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, render_ilfr, sample_indirect
+from reuse_torch.integrators.ilfr_pass2 import TIMED_PARTS
 from reuse_torch.reuse.disks import Disks
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
+CORES = 2
 
-def embree_rays_per_s(tracer: Tracer, scene, rays: int = 2_000_000) -> float:
-    """Raw embreex closest-hit rays/s on cosine-like rays from random points in the scene, both threads."""
+
+def random_rays(scene, rays: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """float32 origins uniform in the scene's box and unit directions [rays, 3]."""
     lo, hi = scene.bounds
-    rs = np.random.default_rng(0)
-    o = rs.uniform(lo + 0.05, hi - 0.05, (rays, 3)).astype(np.float32)
+    rs = np.random.default_rng(seed)
+    o = rs.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), (rays, 3)).astype(np.float32)
     d = rs.normal(size=(rays, 3)).astype(np.float32)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    tracer._map(lambda s: tracer._embree.run(o[s], d[s], output=1), rays)
-    t0 = time.perf_counter()
-    tracer._map(lambda s: tracer._embree.run(o[s], d[s], output=1), rays)
-    return rays / (time.perf_counter() - t0)
+    return o, d
 
 
-def product_timings(scene, tracer: Tracer, mp: int, n: int, repeats: int = 5) -> dict:
-    """Median seconds of I = A psi / N_s on one reconstruction's matrices: fused numba kernel vs torch sparse CSR."""
-    samples = sample_indirect(scene, tracer, np.full(scene.camera.num_pixels, mp), seed=3)
-    mats = reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), n, 3, keep_matrices=True).matrices
-    psi = samples.psi
-
-    def median_s(f) -> float:
-        f()  # warm (numba compile, torch kernels)
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            f()
-            times.append(time.perf_counter() - t0)
-        return float(np.median(times))
-
-    t0 = time.perf_counter()
-    A = mats.channel_csr()
-    build_s = time.perf_counter() - t0
-    fused, sparse = mats.apply(psi), mats.apply_torch(psi, A).numpy()
-    return {
-        "product_mp": mp, "product_n": n, "nnz": mats.nnz, "nnz_per_pixel": mats.nnz / mats.num_pixels,
-        "fused_s": median_s(lambda: mats.apply(psi)), "torch_sparse_s": median_s(lambda: mats.apply_torch(psi, A)),
-        "torch_csr_build_s": build_s,
-        "max_rel_diff": float(np.max(np.abs(sparse - fused) / np.maximum(np.abs(fused), 1e-300))),
-    }
+def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> tuple[float, float]:
+    """Raw embreex (closest hit, occlusion) rays/s on the tracer's threads, float32 arrays ready."""
+    o, d = random_rays(scene, rays)
+    dist = np.full(rays, 0.5 * scene.diagonal, np.float32)
+    closest = lambda s: tracer._embree.run(o[s], d[s], output=1)  # noqa: E731
+    occluded = lambda s: tracer._embree.run(o[s], d[s], dists=dist[s], query="OCCLUDED")  # noqa: E731
+    rates = []
+    for fn in (closest, occluded):
+        tracer._map(fn, rays)  # warm
+        t0 = time.perf_counter()
+        tracer._map(fn, rays)
+        rates.append(rays / (time.perf_counter() - t0))
+    return rates[0], rates[1]
 
 
 def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
+def scene_row(name: str, res: int, mp: int, n: int) -> dict:
+    """Pass 1, radii, pass 2 (with its parts) and the heuristic pass on one scene."""
+    scene = get_scene(name, res, res)
+    tracer = Tracer(scene)
+    closest, occl = embree_rates(tracer, scene)
+    t0 = time.perf_counter()
+    counts = np.where(indirect_mask(scene, tracer), mp, 0)
+    samples = sample_indirect(scene, tracer, counts, seed=1)
+    t1 = time.perf_counter()
+    disks = Disks.build(samples, scene.epsilon)
+    t2 = time.perf_counter()
+    rec = reconstruct(scene, tracer, disks, n, seed=1)
+    heur = render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer).metadata
+    rays = rec.rays
+    return {
+        "scene": name, "res": res, "mp": mp, "n": n, "embree_closest_Mrays_s": closest / 1e6,
+        "embree_occluded_Mrays_s": occl / 1e6, "pass1_s": t1 - t0, "pass1_Mrays_s": int(counts.sum()) / (t1 - t0) / 1e6,
+        "radii_s": t2 - t1, "pass2_s": rec.time_s, "recon_Mrays_s": rays / rec.time_s / 1e6,
+        "disk_hits_per_ray": rec.disk_hits / rays, "heuristic_pass_s": heur["time_s"],
+        "parts_ns_per_ray_core": {k: v * 1e9 * CORES / rays for k, v in rec.timings.items()},
+        "embree_ns_per_ray_core": {"closest hit": 1e9 * CORES / closest, "occlusion": 1e9 * CORES / occl},
+    }
+
+
+def print_rows(rows: list[dict]) -> None:
+    """The parts table (ns per reconstruction ray per core) and the per-scene summary."""
+    names = [r["scene"] for r in rows]
+    print(f"\n{'part (ns / ray / core)':28s}" + "".join(f"{s:>14s}" for s in names))
+    for part in TIMED_PARTS:
+        print(f"{part:28s}" + "".join(f"{r['parts_ns_per_ray_core'][part]:14.0f}" for r in rows))
+    print(f"{'total pass 2':28s}" + "".join(f"{1e3 * CORES / r['recon_Mrays_s']:14.0f}" for r in rows))
+    print(f"{'raw Embree closest hit':28s}" + "".join(f"{r['embree_ns_per_ray_core']['closest hit']:14.0f}" for r in rows))
+    print(f"{'raw Embree occlusion':28s}" + "".join(f"{r['embree_ns_per_ray_core']['occlusion']:14.0f}" for r in rows))
+    for r in rows:
+        print(f"{r['scene']} {r['res']}x{r['res']} M_p={r['mp']} N={r['n']}: pass 2 {r['pass2_s']:.1f} s = "
+              f"{r['recon_Mrays_s']:.2f} M rays/s ({r['recon_Mrays_s'] / r['embree_closest_Mrays_s']:.1%} of raw Embree "
+              f"closest hit {r['embree_closest_Mrays_s']:.2f} M rays/s); pass 1 {r['pass1_s']:.1f} s "
+              f"({r['pass1_Mrays_s']:.2f} M samples/s), radii {r['radii_s']:.1f} s; {r['disk_hits_per_ray']:.1f} disk hits/ray; "
+              f"heuristic pass (M1=1, N1=16) {r['heuristic_pass_s']:.2f} s")
+
+
+def memory_row(res: int, mp: int, n: int) -> dict:
+    """A full ILFR render at res x res in this process: time and peak RSS."""
+    scene = get_scene("cornell_box", res, res)
+    t0 = time.perf_counter()
+    m = render_ilfr(scene, mp=mp, n=n, seed=1).metadata
+    return {"res": res, "mp": mp, "n": n, "time_s": time.perf_counter() - t0, "pass2_s": m["time_pass2_s"],
+            "recon_Mrays_s": m["reconstruction_rays"] / m["time_pass2_s"] / 1e6, "peak_rss_GB": peak_rss_gb()}
+
+
+def scaling_rows(mp: int, scene_name: str = "cornell_box") -> list[dict]:
+    """Pass-2 time over P x N: P = 64^2 .. 512^2 at N = 64, and N = 64 .. 1024 at 128^2."""
+    grid = [(r, 64) for r in (64, 128, 256, 512)] + [(128, n) for n in (128, 256, 512, 1024)]
+    rows = []
+    for res, n in grid:
+        scene = get_scene(scene_name, res, res)
+        tracer = Tracer(scene)
+        samples = sample_indirect(scene, tracer, np.where(indirect_mask(scene, tracer), mp, 0), seed=1)
+        rec = reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), n, seed=1)
+        rows.append({"res": res, "n": n, "rays": rec.rays, "pass2_s": rec.time_s,
+                     "ns_per_ray_core": rec.time_s * 1e9 * CORES / rec.rays})
+        print(f"  {res:4d}x{res:<4d} N={n:5d}: P x N = {rec.rays:11d} rays, pass 2 {rec.time_s:7.2f} s, "
+              f"{rows[-1]['ns_per_ray_core']:6.0f} ns/ray/core", flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="cornell_box")
+    ap.add_argument("--scenes", nargs="+", default=["cornell_box", "boxes_room"])
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--n", type=int, default=512)
-    ap.add_argument("--mp", type=int, nargs="+", default=[1, 8])
-    ap.add_argument("--product-n", type=int, default=64, help="N of the reconstruction whose matrices are multiplied")
+    ap.add_argument("--mp", type=int, default=4)
+    ap.add_argument("--memory", action="store_true", help="peak memory of a 512x512, N = 512 render (subprocess)")
+    ap.add_argument("--scaling", action="store_true", help="pass-2 time against P x N")
+    ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    scene = get_scene(args.scene, args.res, args.res)
-    tracer = Tracer(scene)
-    render_ilfr(scene, mp=1, n=4, tracer=tracer)  # warm numba caches
-    rows = []
-    for mp in args.mp:
-        embree = embree_rays_per_s(tracer, scene)
-        r = render_ilfr(scene, mp=mp, n=args.n, seed=1, tracer=tracer)
-        m = r.metadata
-        h = render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer).metadata
-        row = {
-            "mp": mp, "n": args.n, "rays": m["reconstruction_rays"], "pass2_s": m["time_pass2_s"],
-            "pass1_s": m["time_pass1_s"], "radii_s": m["time_radii_s"], "total_s": m["time_s"],
-            "recon_Mrays_s": m["reconstruction_rays"] / m["time_pass2_s"] / 1e6, "embree_Mrays_s": embree / 1e6,
-            "disk_hits_per_ray": m["disk_hits_per_ray"], "peak_rss_GB": peak_rss_gb(),
-            "heuristic_pass_s": h["time_s"], "heuristic_fraction": h["time_s"] / m["time_s"],
-        }
-        rows.append(row)
-        print(f"M_p={mp} N={args.n}: pass 2 {row['pass2_s']:.1f} s = {row['recon_Mrays_s']:.2f} M rays/s "
-              f"({row['recon_Mrays_s'] / row['embree_Mrays_s']:.1%} of raw Embree {row['embree_Mrays_s']:.1f} M rays/s); "
-              f"pass 1 {row['pass1_s']:.1f} s, radii {row['radii_s']:.1f} s, total {row['total_s']:.1f} s; "
-              f"{row['disk_hits_per_ray']:.1f} disk hits/ray; peak RSS {row['peak_rss_GB']:.2f} GB; "
-              f"heuristic pass (M1=1, N1=16) {row['heuristic_pass_s']:.2f} s = {row['heuristic_fraction']:.1%} of the render")
-    prod = product_timings(scene, tracer, args.mp[0], args.product_n)
-    print(f"I = A psi / N_s (M_p={prod['product_mp']}, N={prod['product_n']}, {prod['nnz']} entries, "
-          f"{prod['nnz_per_pixel']:.0f} per pixel): fused numba kernel {prod['fused_s'] * 1e3:.1f} ms | "
-          f"torch sparse CSR {prod['torch_sparse_s'] * 1e3:.1f} ms "
-          f"(+ {prod['torch_csr_build_s'] * 1e3:.1f} ms to build A_c once); max relative difference "
-          f"{prod['max_rel_diff']:.1e}")
+    if args.memory_child:
+        print(json.dumps(memory_row(512, args.mp, 512)))
+        return
+    warm = get_scene("cornell_box", 16, 16)
+    render_ilfr(warm, mp=1, n=4, tracer=Tracer(warm))  # numba caches
+    out = {"renders": [scene_row(s, args.res, args.mp, args.n) for s in args.scenes]}
+    print_rows(out["renders"])
+    if args.memory:
+        child = subprocess.run([sys.executable, __file__, "--memory-child", "--mp", str(args.mp)],
+                               capture_output=True, text=True, check=True)
+        out["memory"] = mem = json.loads(child.stdout.strip().splitlines()[-1])
+        print(f"\n512x512 M_p={mem['mp']} N={mem['n']} (Cornell box, full render, fresh process): "
+              f"{mem['time_s']:.1f} s, pass 2 {mem['recon_Mrays_s']:.2f} M rays/s, peak RSS {mem['peak_rss_GB']:.2f} GB")
+    if args.scaling:
+        print(f"\nscaling of pass 2 (Cornell box, M_p={args.mp}):")
+        out["scaling"] = scaling_rows(args.mp)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"renders": rows, "product": prod}, f, indent=2)
+            json.dump(out, f, indent=2)
 
 
 if __name__ == "__main__":
-    torch.set_num_threads(2)
+    torch.set_num_threads(CORES)
     main()

@@ -9,15 +9,16 @@ with the reconstruction written as I = direct + A psi / N_s (README, Method M2).
   (centre h, normal facing the origin o, value psi).
 - Disks (:class:`reuse_torch.reuse.disks.Disks`): radii from 12 anisotropic
   neighbours, shrunk by the empty pass-1 segments, and a BVH over them.
-- Pass 2 (:func:`reconstruct`): N jittered rays per pixel; direct light at
-  the primary hit by NEE; one cosine-weighted ray against the disks
-  (:func:`reuse_torch.reuse.disk_query.query_disks`); the per-ray weights are
-  folded into the pixel matrices A, B chunk by chunk.
+- Pass 2 (:func:`reconstruct`, :mod:`.ilfr_pass2`): N jittered rays per
+  pixel; direct light at the primary hit by NEE + BSDF sampling (power
+  heuristic, the reconstruction ray doubling as the BSDF sample); one
+  cosine-weighted ray against the disks, folded into the pixel terms in one
+  fused pass per block (:mod:`reuse_torch.reuse.pixel_fold`).
 - Recursive filtering (:func:`recursive_filter`, optional): psi_s <- direct_s
   + rho_s mean(L~ of 16 gather rays), Jacobi, ``passes`` times.
 
 One deliberate difference from Method M6, step 3 of pass 1: psi_k excludes the
-emission at h. Pass 2 estimates all direct light at the primary hit by NEE,
+emission at h. Pass 2 estimates all direct light at the primary hit apart,
 so a reconstruction ray that reached an emitter's disk would count that light
 twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
 """
@@ -25,7 +26,6 @@ twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Annotated, Optional
 
 import numpy as np
@@ -33,17 +33,16 @@ import torch
 from pydantic import Field
 
 from .. import rng
-from ..reuse.disk_query import query_disks
 from ..reuse.disks import Disks
-from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..reuse.samples import SAMPLE_FIELDS, IndirectSamples
 from ..sampling import cosine_hemisphere
 from ..scene.scene import Scene
 from ..tracer import Hits, Tracer
-from ..film import Render, image_layers, pixel_chunks, sum_samples, zero_nonfinite
+from ..film import Render, image_layers, zero_nonfinite
 from ..params import Count, NonNegative, Parameters
 from ..progress import NO_PROGRESS, Progress, as_progress
 from .base import Method, register_method
+from .ilfr_pass2 import Reconstruction, SceneDiskQuery, query_in_scene, reconstruct  # noqa: F401 (re-exported)
 from .path import path_radiance
 
 SAMPLE_STRIDE = 1 << 24  # sample counter = pixel * stride + j: unique for j < 16 M per pixel
@@ -164,193 +163,6 @@ def sample_variance(samples: IndirectSamples, k: int = 12) -> np.ndarray:
         return samples.psi_var.copy()
     _, nb = cKDTree(samples.centre).query(samples.centre, k=min(k, M))
     return samples.psi_var + np.var(samples.psi[nb], axis=1, ddof=1)
-
-
-# --------------------------------------------------------------------------- pass 2
-@dataclass
-class Reconstruction:
-    """Pass-2 result: direct light [P, 3], per-pixel terms, N_s [P], counters, and the
-    reuse matrices themselves when asked for (``keep_matrices``)."""
-
-    direct: np.ndarray
-    terms: PixelTerms
-    n_support: np.ndarray
-    matrices: ReuseMatrices | None
-    rays: int
-    unsupported_rays: int
-    fallback_pixels: int
-    disk_hits: int
-    time_s: float
-
-    fallback_mask: np.ndarray  # [P] bool: pixels whose row is their pass-1 estimate
-    nonfinite: int = 0  # direct-light samples that were NaN/Inf, zeroed
-
-    def supported_fraction(self, n: int) -> np.ndarray:
-        """[P] N_s / N of the pixels (fallback pixels: 0)."""
-        frac = self.n_support / n
-        frac[self.fallback_mask] = 0.0
-        return frac
-
-
-class _FallbackRows:
-    """Each pixel's own pass-1 samples as CSR rows (README, Method M6, step 6), sorted by pixel once."""
-
-    def __init__(self, samples: IndirectSamples):
-        self.samples = samples
-        self.order = np.argsort(samples.pixel, kind="stable")
-        self.by_pixel = samples.pixel[self.order]
-
-    def rows(self, p0: int, p1: int):
-        """(ptr [p1 - p0 + 1], sample index, rho_o [., 3], pass-1 ray count [p1 - p0]) of pixels p0 .. p1 - 1."""
-        lo, hi = np.searchsorted(self.by_pixel, [p0, p1], side="left")
-        idx = self.order[lo:hi]
-        ptr = np.zeros(p1 - p0 + 1, np.int64)
-        np.cumsum(np.bincount(self.by_pixel[lo:hi] - p0, minlength=p1 - p0), out=ptr[1:])
-        return ptr, idx.astype(np.int64), self.samples.rho_o[idx], self.samples.rays[p0:p1]
-
-
-@dataclass
-class SceneDiskQuery:
-    """Disk-query weights u_{i,k} of R rays in CSR form (row i: ``disk_idx``, ``weight``
-    [ray_ptr[i]:ray_ptr[i+1]]), rays that leave the scene resolved first."""
-
-    ray_ptr: np.ndarray  # [R + 1]
-    disk_idx: np.ndarray  # [nnz]
-    weight: np.ndarray  # [nnz]
-    supported: np.ndarray  # [R] bool: counts in N_s
-    disk_hits: int
-
-
-def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float,
-                   rows: np.ndarray | None = None, num_rays: int | None = None) -> SceneDiskQuery:
-    """The disk query (README, Method M6, steps 1-6) of rays o, d [K, 3] that stay in the scene.
-
-    The result has one row per ray of a batch of ``num_rays``: ray j is row
-    ``rows[j]`` (increasing; default: ray j is row j of K). A row no ray
-    stands for is supported with L~ = 0 (pass 2: a camera ray that sees no
-    surface, or a black one). A ray that leaves the scene (one Embree query
-    tells) sees the black sky: it is supported with L~ = 0 and needs no disk
-    query. Pass 1 makes no disks for escaped rays, so without this test open
-    scenes come out too bright.
-    """
-    K = len(o)
-    rows = np.arange(K) if rows is None else np.asarray(rows, np.int64)
-    R = K if num_rays is None else int(num_rays)
-    supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
-    disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
-    if K:
-        inside = tracer.intersect(o, d).mask.numpy()
-        cast = np.flatnonzero(inside)
-        supported[rows[cast]] = False  # until the disks support them
-        if len(cast) and disks.samples.num_samples > 0:
-            q = query_disks(disks.bvh, o.numpy()[cast], d.numpy()[cast], eps)
-            counts[rows[cast]], supported[rows[cast]] = np.diff(q.ray_ptr), q.supported
-            disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
-    ray_ptr = np.zeros(R + 1, np.int64)
-    np.cumsum(counts, out=ray_ptr[1:])
-    return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
-
-
-# Pass 2 draws dimensions 0-1 (pixel jitter), 2-7 (NEE at the primary hit x)
-# and 8-9 (the reconstruction direction) of each ray's stream, counter
-# pixel * N + i for ray i of the pixel.
-
-
-def camera_rays(scene: Scene, pixels: torch.Tensor, n: int, key: int):
-    """``n`` jittered camera rays for each of ``pixels`` [B]: (sample index [B n], origins, directions [B n, 3])."""
-    pix = pixels.repeat_interleave(n)
-    sid = pix * n + torch.arange(n).repeat(len(pixels))
-    o, d = scene.camera.generate_rays(pix, rng.uniform(key, sid, 0, 2))
-    return sid, o, d
-
-
-def direct_light(scene: Scene, tracer: Tracer, o: torch.Tensor, d: torch.Tensor, key: int, sid: torch.Tensor,
-                 prim: Hits) -> tuple[torch.Tensor, int]:
-    """Light [R, 3] that camera rays o, d [R, 3] receive from the emitters directly or scattered once
-    at their primary hits ``prim``: emission seen at x plus NEE at x. NaN/Inf samples are zeroed;
-    returns (light, how many were)."""
-    L = path_radiance(scene, tracer, o, d, key, sid, dim0=2, max_depth=2, estimator="light", first_hits=prim)
-    light = L.emitted + L.direct
-    ok, bad = zero_nonfinite(light)
-    return torch.where(ok[:, None], light, 0.0), bad
-
-
-def reconstruction_weights(scene: Scene, tracer: Tracer, disks: Disks, d_cam: torch.Tensor, key: int,
-                           sid: torch.Tensor, prim: Hits) -> tuple[SceneDiskQuery, np.ndarray]:
-    """The weights u_{i,k} of one cosine-weighted ray from each primary hit x, and c_i = rho(x).
-
-    Returns the disk query of the R rays as CSR rows over all R camera rays
-    (:func:`query_in_scene`; a camera ray that sees no surface, or a black
-    one, is supported with an empty row) and rho [R, 3] (0 for those rays),
-    ready for :func:`~reuse_torch.reuse.matrices.aggregate_pixels`.
-    """
-    x, nx, rho = _surface_frame(scene, prim, d_cam)
-    valid = prim.mask & (rho.amax(1) > 0)
-    rho = torch.where(valid[:, None], rho, 0.0).numpy()
-    rows = torch.nonzero(valid).flatten()
-    d = cosine_hemisphere(rng.uniform(key, sid[rows], 8, 2), nx[rows])
-    o = tracer.offset_origin(x[rows], nx[rows])
-    return query_in_scene(tracer, disks, o, d, scene.epsilon, rows.numpy(), len(sid)), rho
-
-
-def reconstruct(
-    scene: Scene,
-    tracer: Tracer,
-    disks: Disks,
-    n: int,
-    seed: int,
-    psi: np.ndarray | None = None,
-    psi_var: np.ndarray | None = None,
-    keep_matrices: bool = False,
-    tag: int = rng.PASS_RECONSTRUCT,
-    progress: Progress = NO_PROGRESS,
-    rays_per_chunk: int = 1 << 17,
-) -> Reconstruction:
-    """Pass 2: ``n`` reconstruction rays per pixel, folded into reuse matrices (README, Method M6, pass 2).
-
-    Per block of pixels: N jittered camera rays per pixel (:func:`camera_rays`);
-    the direct light at their primary hits x (:func:`direct_light`); one
-    cosine-weighted ray from each x against the disks
-    (:func:`reconstruction_weights`); the rays' weights folded into the
-    block's matrices A, B (:func:`~reuse_torch.reuse.matrices.aggregate_pixels`)
-    and reduced at once to the per-pixel terms for ``psi`` (default: the
-    samples' own) and, given ``psi_var`` (s_k^2), V_p and C_p.
-
-    A camera ray that sees no surface (or a black one) is supported with
-    value 0, as is a reconstruction ray that leaves the scene. A ray the
-    disks do not support is left out of N_s; a pixel with no supported ray
-    falls back to its own pass-1 estimate. The matrices themselves are kept
-    only with ``keep_matrices``, since at N = 512 they hold ~10^3 entries per pixel.
-    """
-    t0 = time.perf_counter()
-    psi = disks.samples.psi if psi is None else psi
-    P, M = scene.camera.num_pixels, disks.samples.num_samples
-    key = rng.stream_key(seed, tag)
-    direct, n_support, fallback = np.zeros((P, 3)), np.zeros(P), np.zeros(P, bool)
-    terms = PixelTerms.empty(P, psi_var is not None)
-    parts: list[ReuseMatrices] = []
-    unsupported = hits_total = nonfinite = 0
-    fallback_rows = _FallbackRows(disks.samples)
-    for pixels in pixel_chunks(P, n, rays_per_chunk):
-        sid, o_cam, d_cam = camera_rays(scene, pixels, n, key)
-        prim = tracer.intersect(o_cam, d_cam)
-        light, bad = direct_light(scene, tracer, o_cam, d_cam, key, sid, prim)
-        q, rho = reconstruction_weights(scene, tracer, disks, d_cam, key, sid, prim)
-        p0, p1 = int(pixels[0]), int(pixels[-1]) + 1
-        mats = aggregate_pixels(q.ray_ptr, q.disk_idx, q.weight, rho, q.supported, n, M, fallback_rows.rows(p0, p1))
-        direct[p0:p1] = sum_samples(light.reshape(p1 - p0, n, 3)).numpy() / n
-        terms.assign(slice(p0, p1), mats.pixel_terms(psi, psi_var))
-        n_support[p0:p1] = mats.n_support
-        fallback[p0:p1] = ~q.supported.reshape(p1 - p0, n).any(1)
-        unsupported += int((~q.supported).sum())
-        hits_total += q.disk_hits
-        nonfinite += bad
-        if keep_matrices:
-            parts.append(mats)
-        progress.update(len(sid))
-    mats = ReuseMatrices.concat(parts, M) if keep_matrices else None
-    return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
-                          time.perf_counter() - t0, fallback, nonfinite)
 
 
 # --------------------------------------------------------------------------- recursive filtering

@@ -1,0 +1,333 @@
+"""ILFR pass 2: N reconstruction rays per pixel, direct light by MIS, the disks folded into pixel terms.
+
+README, Method M6 (pass 2) with the reconstruction written as I = direct +
+A psi / N_s (README, Method M2). Per block of pixels, with numpy arrays at
+every seam and one numba kernel or one Embree batch per step:
+
+1. camera rays (:meth:`~reuse_torch.camera.Camera.rays_numpy`) and their
+   primary hits x (Embree, closest hit);
+2. the vertex at x shaded by the path tracer's kernel
+   (:func:`reuse_torch.shading.shade_vertices`, estimator MIS): emission
+   seen at x, one NEE sample (power heuristic) and one cosine-weighted
+   direction, the reconstruction ray;
+3. the NEE shadow rays (Embree, occlusion) and the reconstruction rays
+   (Embree, closest hit). A reconstruction ray that hits an emitter is the
+   BSDF sample of the direct-light estimate (its emission, MIS-weighted as in
+   the path tracer, joins the direct light), so MIS costs no extra ray; one
+   that leaves the scene is supported with L~ = 0;
+4. the disk query of the rays that stay in the scene and the fold of their
+   weights into each pixel's terms (indirect, H_p, V_p, C_p) in one
+   parallel pass (:func:`reuse_torch.reuse.pixel_fold.fold_kernel`), or,
+   with ``keep_matrices``, the query's CSR rows aggregated into the pixel
+   matrices A, B (:func:`~reuse_torch.reuse.matrices.aggregate_pixels`),
+   with the same terms bit for bit.
+
+Random streams: ray i of pixel p has counter p * N + i and draws dimensions
+0-1 (pixel jitter), 2-4 (NEE at x), 7 (unused roulette slot) and 8-9 (the
+reconstruction direction), so the NEE samples and reconstruction directions
+are those of the earlier light-only estimator.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .. import rng, shading
+from ..film import sum_samples
+from ..progress import NO_PROGRESS, Progress
+from ..reuse.bvh import build_disk_bvh
+from ..reuse.disk_query import query_disks
+from ..reuse.disks import Disks
+from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
+from ..reuse.pixel_fold import fold_kernel
+from ..reuse.samples import IndirectSamples
+from ..scene.scene import Scene
+from ..tracer import Tracer
+from .path import _shading_tables
+
+@dataclass
+class Reconstruction:
+    """Pass-2 result: direct light [P, 3], per-pixel terms, N_s [P], counters, and the
+    reuse matrices themselves when asked for (``keep_matrices``)."""
+
+    direct: np.ndarray
+    terms: PixelTerms
+    n_support: np.ndarray
+    matrices: ReuseMatrices | None
+    rays: int
+    unsupported_rays: int
+    fallback_pixels: int
+    disk_hits: int
+    time_s: float
+
+    fallback_mask: np.ndarray  # [P] bool: pixels whose row is their pass-1 estimate
+    nonfinite: int = 0  # direct-light samples that were NaN/Inf, zeroed
+    timings: dict = field(default_factory=dict)  # seconds per part of TIMED_PARTS
+
+    def supported_fraction(self, n: int) -> np.ndarray:
+        """[P] N_s / N of the pixels (fallback pixels: 0)."""
+        frac = self.n_support / n
+        frac[self.fallback_mask] = 0.0
+        return frac
+
+
+class _FallbackRows:
+    """Each pixel's own pass-1 samples as CSR rows (README, Method M6, step 6), sorted by pixel once."""
+
+    def __init__(self, samples: IndirectSamples):
+        self.samples = samples
+        self.order = np.argsort(samples.pixel, kind="stable")
+        self.by_pixel = samples.pixel[self.order]
+
+    def rows(self, p0: int, p1: int):
+        """(ptr [p1 - p0 + 1], sample index, rho_o [., 3], pass-1 ray count [p1 - p0]) of pixels p0 .. p1 - 1."""
+        lo, hi = np.searchsorted(self.by_pixel, [p0, p1], side="left")
+        idx = self.order[lo:hi]
+        ptr = np.zeros(p1 - p0 + 1, np.int64)
+        np.cumsum(np.bincount(self.by_pixel[lo:hi] - p0, minlength=p1 - p0), out=ptr[1:])
+        return ptr, idx.astype(np.int64), self.samples.rho_o[idx], self.samples.rays[p0:p1]
+
+
+@dataclass
+class SceneDiskQuery:
+    """Disk-query weights u_{i,k} of R rays in CSR form (row i: ``disk_idx``, ``weight``
+    [ray_ptr[i]:ray_ptr[i+1]]), rays that leave the scene resolved first."""
+
+    ray_ptr: np.ndarray  # [R + 1]
+    disk_idx: np.ndarray  # [nnz]
+    weight: np.ndarray  # [nnz]
+    supported: np.ndarray  # [R] bool: counts in N_s
+    disk_hits: int
+
+
+def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float,
+                   rows: np.ndarray | None = None, num_rays: int | None = None) -> SceneDiskQuery:
+    """The disk query (README, Method M6, steps 1-6) of rays o, d [K, 3] that stay in the scene.
+
+    The result has one row per ray of a batch of ``num_rays``: ray j is row
+    ``rows[j]`` (increasing; default: ray j is row j of K). A row no ray
+    stands for is supported with L~ = 0 (pass 2: a camera ray that sees no
+    surface, or a black one). A ray that leaves the scene (one Embree query
+    tells) sees the black sky: it is supported with L~ = 0 and needs no disk
+    query. Pass 1 makes no disks for escaped rays, so without this test open
+    scenes come out too bright.
+    """
+    K = len(o)
+    rows = np.arange(K) if rows is None else np.asarray(rows, np.int64)
+    R = K if num_rays is None else int(num_rays)
+    supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
+    disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
+    if K:
+        inside = tracer.intersect(o, d).mask.numpy()
+        cast = np.flatnonzero(inside)
+        supported[rows[cast]] = False  # until the disks support them
+        if len(cast) and disks.samples.num_samples > 0:
+            q = query_disks(disks.bvh, o.numpy()[cast], d.numpy()[cast], eps)
+            counts[rows[cast]], supported[rows[cast]] = np.diff(q.ray_ptr), q.supported
+            disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
+    ray_ptr = np.zeros(R + 1, np.int64)
+    np.cumsum(counts, out=ray_ptr[1:])
+    return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
+
+
+
+#: the parts of a reconstruction timed in :attr:`Reconstruction.timings` (seconds), in pipeline order
+TIMED_PARTS = ("camera rays", "primary hits", "shading at x", "NEE shadow rays", "scene rays",
+               "BSDF-sampled light", "disk query + fold", "bookkeeping")
+#: columns [2, 3, 4 | 8, 9 | 7] of dimensions 0-9: NEE, reconstruction direction, roulette (unused)
+_SHADE_DIMS = np.array([2, 3, 4, 8, 9, 7])
+
+
+@dataclass
+class _Clock:
+    """Accumulates wall time per named part (:data:`TIMED_PARTS`)."""
+
+    parts: dict = field(default_factory=lambda: dict.fromkeys(TIMED_PARTS, 0.0))
+    last: float = field(default_factory=time.perf_counter)
+
+    def tick(self, part: str) -> None:
+        now = time.perf_counter()
+        self.parts[part] += now - self.last
+        self.last = now
+
+
+@dataclass
+class _Block:
+    """One block's reconstruction rays, a row per camera ray (R = B n).
+
+    orig, dirs [R, 3]: the reconstruction rays; cast [R] bool: queried
+    against the disks; rho [R, 3]: c_{p,i} (0 where the camera ray saw no lit
+    surface); light [R, 3]: the direct-light samples; nonfinite: how many of
+    those were zeroed.
+    """
+
+    orig: np.ndarray
+    dirs: np.ndarray
+    cast: np.ndarray
+    rho: np.ndarray
+    light: np.ndarray
+    nonfinite: int
+
+
+def _shade(scene: Scene, tracer: Tracer, pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, nee: bool, extend: bool):
+    """:func:`reuse_torch.shading.shade_vertices` on L vertices (MIS, no roulette): the :class:`VertexShading`."""
+    v = shading.VertexShading.empty(len(pos))
+    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene), tracer.scale,
+                           shading.MIS, nee, extend, False, *v)
+    return v
+
+
+def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock) -> _Block:
+    """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light."""
+    pix = np.repeat(pixels, n)
+    R = len(pix)
+    u = rng.uniform(key, torch.from_numpy(pix * n + np.tile(np.arange(n), len(pixels))), 0, 10).numpy()
+    o_cam, d_cam = scene.camera.rays_numpy(pix, u)
+    clock.tick("camera rays")
+    hit = tracer.intersect(torch.from_numpy(o_cam), torch.from_numpy(d_cam))
+    clock.tick("primary hits")
+    live = np.flatnonzero(hit.mask.numpy())
+    pos, face_n, prim, t = (getattr(hit, f).numpy()[live] for f in ("position", "normal", "prim", "t"))
+    L = len(live)
+    v = _shade(scene, tracer, pos, face_n, d_cam[live], prim, t, np.full(L, shading.CAMERA_RAY), np.ones((L, 3)),
+               np.ascontiguousarray(u[live][:, _SHADE_DIMS]), True, True)
+    light = np.zeros((R, 3))
+    light[live] = v.emitted
+    clock.tick("shading at x")
+    shadow = np.flatnonzero(v.nee_tmax > 0)
+    if len(shadow):
+        blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in (v.nee_origin, v.nee_dir, v.nee_tmax)))
+        vis = shadow[~blocked.numpy()]
+        light[live[vis]] += v.nee_value[vis]
+    clock.tick("NEE shadow rays")
+    keep = np.flatnonzero(v.alive)  # a lit surface (rho > 0): the reconstruction ray leaves x
+    rows = live[keep]
+    orig, dirs, rho, cast = np.zeros((R, 3)), np.zeros((R, 3)), np.zeros((R, 3)), np.zeros(R, bool)
+    orig[rows], dirs[rows], rho[rows] = v.next_origin[keep], v.next_dir[keep], v.next_beta[keep]
+    sec = tracer.intersect(torch.from_numpy(orig[rows]), torch.from_numpy(dirs[rows]))
+    inside = sec.mask.numpy()
+    cast[rows[inside]] = True
+    clock.tick("scene rays")
+    _add_bsdf_light(scene, tracer, sec, keep[inside], rows[inside], v, light)
+    bad = ~np.isfinite(light).all(1)  # a NaN/Inf sample becomes a black one (and is counted)
+    light[bad] = 0.0
+    clock.tick("BSDF-sampled light")
+    return _Block(orig, dirs, cast, rho, light, int(bad.sum()))
+
+
+def _add_bsdf_light(scene: Scene, tracer: Tracer, sec, keep, rows, v, light: np.ndarray) -> None:
+    """Add to ``light`` [R, 3] the MIS-weighted emission the reconstruction rays (the BSDF samples) hit.
+
+    sec: the hits of the reconstruction rays (those in ``keep`` [K] of the
+    shaded vertices ``v`` that hit the scene, rows ``rows`` [K] of the block).
+    """
+    m = sec.mask.numpy()
+    prim = sec.prim.numpy()[m]
+    emissive = np.flatnonzero(scene._cached("emissive_faces", lambda: scene.emission().numpy().max(1) > 0)[prim])
+    if not len(emissive):
+        return
+    pos, face_n, t = (getattr(sec, f).numpy()[m][emissive] for f in ("position", "normal", "t"))
+    k = keep[emissive]
+    E = len(k)
+    w = _shade(scene, tracer, pos, face_n, v.next_dir[k], prim[emissive], t, v.next_pdf[k], v.next_beta[k],
+               np.zeros((E, 6)), False, False)
+    light[rows[emissive]] += w.emitted
+
+
+def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallback, keep_matrices: bool):
+    """Step 4: (terms, n_support [B], unsupported rays per pixel [B], disk hits, matrices or None) of one block."""
+    M = disks.samples.num_samples
+    B = len(block.cast) // n
+    if keep_matrices:
+        q = _block_query(disks, block, eps)
+        mats = aggregate_pixels(q.ray_ptr, q.disk_idx, q.weight, block.rho, q.supported, n, M, fallback)
+        unsup = (~q.supported).reshape(B, n).sum(1)
+        return mats.pixel_terms(psi, s2), mats.n_support, unsup, q.disk_hits, mats
+    terms = PixelTerms.empty(B, s2 is not None)
+    n_support, n_unsup, n_hits = np.zeros(B), np.zeros(B, np.int64), np.zeros(B, np.int64)
+    fb_ptr, fb_idx, fb_rho, fb_count = fallback
+    bvh = disks.bvh if disks.bvh is not None else build_disk_bvh(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    fold_kernel(bvh, block.orig, block.dirs, block.cast, block.rho, n, float(eps), M > 0,
+                np.ascontiguousarray(psi, np.float64), np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64),
+                fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
+                terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits)
+    return terms, n_support, n_unsup, int(n_hits.sum()), None
+
+
+def _block_query(disks: Disks, block: _Block, eps: float) -> SceneDiskQuery:
+    """The block's disk query as CSR rows over all its R rays (uncast rows: supported, empty)."""
+    R = len(block.cast)
+    cast = np.flatnonzero(block.cast)
+    supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
+    supported[cast] = False
+    disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
+    if len(cast) and disks.samples.num_samples > 0:
+        q = query_disks(disks.bvh, block.orig[cast], block.dirs[cast], eps)
+        counts[cast], supported[cast] = np.diff(q.ray_ptr), q.supported
+        disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
+    ray_ptr = np.zeros(R + 1, np.int64)
+    np.cumsum(counts, out=ray_ptr[1:])
+    return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
+
+
+def reconstruct(
+    scene: Scene,
+    tracer: Tracer,
+    disks: Disks,
+    n: int,
+    seed: int,
+    psi: np.ndarray | None = None,
+    psi_var: np.ndarray | None = None,
+    keep_matrices: bool = False,
+    tag: int = rng.PASS_RECONSTRUCT,
+    progress: Progress = NO_PROGRESS,
+    rays_per_chunk: int = 1 << 17,
+) -> Reconstruction:
+    """Pass 2: ``n`` reconstruction rays per pixel, folded into per-pixel terms (README, Method M6, pass 2).
+
+    Per block of about ``rays_per_chunk`` rays, the steps of the module
+    docstring; the terms are for ``psi`` (default: the samples' own) and,
+    given ``psi_var`` (s_k^2), include V_p and C_p. Direct light is the path
+    tracer's estimate at x (emission seen, NEE + BSDF sampling with the power
+    heuristic). A camera ray that sees no surface (or a black one) is
+    supported with value 0, as is a reconstruction ray that leaves the scene.
+    A ray the disks do not support is left out of N_s; a pixel with no
+    supported ray falls back to its own pass-1 estimate. The matrices are
+    kept only with ``keep_matrices`` (at N = 512 they hold ~10^3 entries per
+    pixel); the time of each part is in ``Reconstruction.timings``.
+    """
+    t0 = time.perf_counter()
+    clock = _Clock()
+    psi = disks.samples.psi if psi is None else psi
+    P = scene.camera.num_pixels
+    key = rng.stream_key(seed, tag)
+    direct, n_support, fallback = np.zeros((P, 3)), np.zeros(P), np.zeros(P, bool)
+    terms = PixelTerms.empty(P, psi_var is not None)
+    parts: list[ReuseMatrices] = []
+    unsupported = hits_total = nonfinite = 0
+    fallback_rows = _FallbackRows(disks.samples)
+    step = max(1, rays_per_chunk // max(n, 1))
+    for p0 in range(0, P, step):
+        p1 = min(P, p0 + step)
+        block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock)
+        t_b, ns_b, unsup_b, hits_b, mats = _fold_block(disks, block, n, scene.epsilon, psi, psi_var,
+                                                       fallback_rows.rows(p0, p1), keep_matrices)
+        clock.tick("disk query + fold")
+        direct[p0:p1] = sum_samples(torch.from_numpy(block.light.reshape(p1 - p0, n, 3))).numpy() / n
+        terms.assign(slice(p0, p1), t_b)
+        n_support[p0:p1] = ns_b
+        fallback[p0:p1] = unsup_b == n  # no supported ray: the pass-1 fallback row
+        unsupported += int(unsup_b.sum())
+        hits_total += hits_b
+        nonfinite += block.nonfinite
+        if keep_matrices:
+            parts.append(mats)
+        progress.update((p1 - p0) * n)
+        clock.tick("bookkeeping")
+    mats = ReuseMatrices.concat(parts, disks.samples.num_samples) if keep_matrices else None
+    return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
+                          time.perf_counter() - t0, fallback, nonfinite, clock.parts)
