@@ -29,6 +29,8 @@ BATCH_RAYS = 65536
 CHUNK = 128
 #: traversal stack; a median-split BVH over M disks is at most log2(M) + 2 deep
 STACK = 128
+#: |q - h|^2 > R^2 (1 + 1e-9) means f = |q - h| / R >= 1 whatever the rounding: a cheap exact pre-test
+MISS_D2_FACTOR = 1.0 + 1e-9
 
 
 class DiskBVH(NamedTuple):
@@ -244,8 +246,12 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
             qx = ox + t * wx - dc[slot, 0]
             qy = oy + t * wy - dc[slot, 1]
             qz = oz + t * wz - dc[slot, 2]
-            dist = math.sqrt(qx * qx + qy * qy + qz * qz)
-            f = dist / dr[slot]
+            d2 = qx * qx + qy * qy + qz * qz
+            r = dr[slot]
+            if d2 > r * r * MISS_D2_FACTOR:  # surely f >= 1: skip the sqrt and the division
+                continue
+            dist = math.sqrt(d2)
+            f = dist / r
             if f < 1.0:
                 if n_hits < cap:
                     hits.slot[n_hits] = slot

@@ -1,0 +1,48 @@
+"""The fused disk query + fold (reuse/pixel_fold.py) against query_disks -> aggregate_pixels -> pixel_terms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from reuse_torch.integrators import ilfr
+from reuse_torch.reuse.disks import Disks
+
+
+@pytest.mark.parametrize("n, chunk", [(4, 1 << 17), (3, 3 * 5)])
+def test_fused_terms_equal_the_matrix_route_bit_for_bit(cornell_small, n, chunk):
+    scene, tracer = cornell_small
+    P = scene.camera.num_pixels
+    counts = np.where(np.arange(P) % 7 == 0, 0, 2)  # pixels without samples: some fall back, some not
+    samples = ilfr.sample_indirect(scene, tracer, counts, 3, psi_variance=True)
+    disks = Disks.build(samples, scene.epsilon, r_max=0.002 * scene.diagonal)  # small disks: unsupported rays
+    s2 = ilfr.sample_variance(samples)
+    fused = ilfr.reconstruct(scene, tracer, disks, n, 4, psi_var=s2, rays_per_chunk=chunk)
+    mats = ilfr.reconstruct(scene, tracer, disks, n, 4, psi_var=s2, keep_matrices=True, rays_per_chunk=chunk)
+    for k in ("indirect", "heuristic", "V", "C"):
+        assert np.array_equal(getattr(fused.terms, k), getattr(mats.terms, k)), k
+    assert np.array_equal(fused.n_support, mats.n_support) and np.array_equal(fused.direct, mats.direct)
+    assert np.array_equal(fused.fallback_mask, mats.fallback_mask) and fused.fallback_mask.any()
+    assert (fused.unsupported_rays, fused.disk_hits) == (mats.unsupported_rays, mats.disk_hits)
+    assert fused.unsupported_rays > 0
+    assert np.array_equal(mats.matrices.apply(samples.psi), fused.terms.indirect)
+
+
+def test_no_disks_every_cast_ray_unsupported(cornell_small):
+    scene, tracer = cornell_small
+    P = scene.camera.num_pixels
+    empty = ilfr.sample_indirect(scene, tracer, np.zeros(P, np.int64), 0)
+    rec = ilfr.reconstruct(scene, tracer, Disks.build(empty, scene.epsilon), 4, 0)
+    assert (rec.terms.indirect == 0).all() and rec.disk_hits == 0 and rec.unsupported_rays > 0
+    assert set(rec.timings) == set(ilfr.reconstruct.__globals__["TIMED_PARTS"])
+
+
+def test_numpy_camera_rays_equal_the_torch_ones(cornell_small):
+    cam = cornell_small[0].camera
+    rs = np.random.default_rng(0)
+    pix = rs.integers(0, cam.num_pixels, 1000)
+    jit = rs.uniform(size=(1000, 2))
+    o, d = cam.rays_numpy(pix, jit)
+    o_t, d_t = cam.generate_rays(torch.from_numpy(pix), torch.from_numpy(jit))
+    assert np.array_equal(o, o_t.numpy()) and np.abs(d - d_t.numpy()).max() < 1e-15
