@@ -34,7 +34,6 @@ import numpy as np
 import torch
 
 from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, render_ilfr, sample_indirect
-from reuse_torch.integrators.ilfr_pass2 import TIMED_PARTS
 from reuse_torch.reuse.disks import Disks
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
@@ -52,19 +51,33 @@ def random_rays(scene, rays: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
     return o, d
 
 
-def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> tuple[float, float]:
-    """Raw embreex (closest hit, occlusion) rays/s on the tracer's threads, float32 arrays ready."""
+class Timer:
+    """Wall and process CPU seconds (all threads) of a ``with`` block: ``.wall``, ``.cpu``."""
+
+    def __enter__(self):
+        self.t = (time.perf_counter(), time.process_time())
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.t[0], time.process_time() - self.t[1]
+
+
+def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> dict:
+    """Raw embreex closest-hit and occlusion costs on the tracer's threads, float32 arrays ready.
+
+    Returns {query: (wall ns x cores / ray, CPU ns / ray)}.
+    """
     o, d = random_rays(scene, rays)
     dist = np.full(rays, 0.5 * scene.diagonal, np.float32)
     closest = lambda s: tracer._embree.run(o[s], d[s], output=1)  # noqa: E731
     occluded = lambda s: tracer._embree.run(o[s], d[s], dists=dist[s], query="OCCLUDED")  # noqa: E731
-    rates = []
-    for fn in (closest, occluded):
+    out = {}
+    for name, fn in (("closest hit", closest), ("occlusion", occluded)):
         tracer._map(fn, rays)  # warm
-        t0 = time.perf_counter()
-        tracer._map(fn, rays)
-        rates.append(rays / (time.perf_counter() - t0))
-    return rates[0], rates[1]
+        with Timer() as t:
+            tracer._map(fn, rays)
+        out[name] = (t.wall * 1e9 * CORES / rays, t.cpu * 1e9 / rays)
+    return out
 
 
 def peak_rss_gb() -> float:
@@ -72,53 +85,62 @@ def peak_rss_gb() -> float:
 
 
 def scene_row(name: str, res: int, mp: int, n: int) -> dict:
-    """Pass 1, radii, pass 2 (with its parts) and the heuristic pass on one scene."""
+    """Pass 1, radii, pass 2 (with its parts) and the heuristic pass on one scene.
+
+    Costs are per ray per core two ways: wall time x cores (this run, on a
+    machine maybe shared) and process CPU time (all threads), which a busy
+    machine inflates less; rays/s "on 2 cores" is 2 / (CPU s per ray).
+    """
     scene = get_scene(name, res, res)
     tracer = Tracer(scene)
-    closest, occl = embree_rates(tracer, scene)
-    t0 = time.perf_counter()
-    counts = np.where(indirect_mask(scene, tracer), mp, 0)
-    samples = sample_indirect(scene, tracer, counts, seed=1)
-    t1 = time.perf_counter()
-    disks = Disks.build(samples, scene.epsilon)
-    t2 = time.perf_counter()
-    rec = reconstruct(scene, tracer, disks, n, seed=1)
-    heur = render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer).metadata
-    rays = rec.rays
+    embree = embree_rates(tracer, scene)
+    with Timer() as t1:
+        counts = np.where(indirect_mask(scene, tracer), mp, 0)
+        samples = sample_indirect(scene, tracer, counts, seed=1)
+    with Timer() as t2:
+        disks = Disks.build(samples, scene.epsilon)
+    with Timer() as t3:
+        rec = reconstruct(scene, tracer, disks, n, seed=1)
+    with Timer() as th:
+        render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer)
+    rays, M = rec.rays, int(counts.sum())
+    parts = {k: (v[0] * 1e9 * CORES / rays, v[1] * 1e9 / rays) for k, v in getattr(rec, "timings", {}).items()}
     return {
-        "scene": name, "res": res, "mp": mp, "n": n, "embree_closest_Mrays_s": closest / 1e6,
-        "embree_occluded_Mrays_s": occl / 1e6, "pass1_s": t1 - t0, "pass1_Mrays_s": int(counts.sum()) / (t1 - t0) / 1e6,
-        "radii_s": t2 - t1, "pass2_s": rec.time_s, "recon_Mrays_s": rays / rec.time_s / 1e6,
-        "disk_hits_per_ray": rec.disk_hits / rays, "heuristic_pass_s": heur["time_s"],
-        "parts_ns_per_ray_core": {k: v * 1e9 * CORES / rays for k, v in rec.timings.items()},
-        "embree_ns_per_ray_core": {"closest hit": 1e9 * CORES / closest, "occlusion": 1e9 * CORES / occl},
+        "scene": name, "res": res, "mp": mp, "n": n, "rays": rays, "embree_ns": embree, "parts_ns": parts,
+        "pass2_ns": (t3.wall * 1e9 * CORES / rays, t3.cpu * 1e9 / rays),
+        "pass2_s": t3.wall, "recon_Mrays_s_wall": rays / t3.wall / 1e6, "recon_Mrays_s_cpu": CORES * rays / t3.cpu / 1e6,
+        "pass1_s": t1.wall, "pass1_Msamples_s_cpu": CORES * M / t1.cpu / 1e6, "radii_s": t2.wall,
+        "radii_Mdisks_s_cpu": CORES * M / t2.cpu / 1e6, "heuristic_s": th.wall,
+        "heuristic_cpu_s": th.cpu, "disk_hits_per_ray": rec.disk_hits / rays,
     }
 
 
 def print_rows(rows: list[dict]) -> None:
-    """The parts table (ns per reconstruction ray per core) and the per-scene summary."""
-    names = [r["scene"] for r in rows]
-    print(f"\n{'part (ns / ray / core)':28s}" + "".join(f"{s:>14s}" for s in names))
-    for part in TIMED_PARTS:
-        print(f"{part:28s}" + "".join(f"{r['parts_ns_per_ray_core'][part]:14.0f}" for r in rows))
-    print(f"{'total pass 2':28s}" + "".join(f"{1e3 * CORES / r['recon_Mrays_s']:14.0f}" for r in rows))
-    print(f"{'raw Embree closest hit':28s}" + "".join(f"{r['embree_ns_per_ray_core']['closest hit']:14.0f}" for r in rows))
-    print(f"{'raw Embree occlusion':28s}" + "".join(f"{r['embree_ns_per_ray_core']['occlusion']:14.0f}" for r in rows))
+    """The parts table (ns per reconstruction ray per core: wall x cores | CPU) and the per-scene summary."""
+    print(f"\n{'ns / ray / core (wall x 2 | CPU)':34s}" + "".join(f"{r['scene']:>20s}" for r in rows))
+    cell = lambda v: f"{v[0]:11.0f} |{v[1]:7.0f}"  # noqa: E731
+    for part in rows[0]["parts_ns"]:
+        print(f"{part:34s}" + "".join(cell(r["parts_ns"][part]) for r in rows))
+    print(f"{'total pass 2':34s}" + "".join(cell(r["pass2_ns"]) for r in rows))
+    for q in ("closest hit", "occlusion"):
+        print(f"{'raw Embree ' + q:34s}" + "".join(cell(r["embree_ns"][q]) for r in rows))
     for r in rows:
-        print(f"{r['scene']} {r['res']}x{r['res']} M_p={r['mp']} N={r['n']}: pass 2 {r['pass2_s']:.1f} s = "
-              f"{r['recon_Mrays_s']:.2f} M rays/s ({r['recon_Mrays_s'] / r['embree_closest_Mrays_s']:.1%} of raw Embree "
-              f"closest hit {r['embree_closest_Mrays_s']:.2f} M rays/s); pass 1 {r['pass1_s']:.1f} s "
-              f"({r['pass1_Mrays_s']:.2f} M samples/s), radii {r['radii_s']:.1f} s; {r['disk_hits_per_ray']:.1f} disk hits/ray; "
-              f"heuristic pass (M1=1, N1=16) {r['heuristic_pass_s']:.2f} s")
+        closest = r["embree_ns"]["closest hit"][1]
+        print(f"{r['scene']} {r['res']}x{r['res']} M_p={r['mp']} N={r['n']}: pass 2 {r['pass2_s']:.1f} s wall = "
+              f"{r['recon_Mrays_s_wall']:.2f} M rays/s wall, {r['recon_Mrays_s_cpu']:.2f} M rays/s on 2 cores by CPU time "
+              f"({closest / r['pass2_ns'][1]:.1%} of raw Embree closest hit); pass 1 {r['pass1_s']:.1f} s "
+              f"({r['pass1_Msamples_s_cpu']:.2f} M samples/s by CPU), radii {r['radii_s']:.1f} s "
+              f"({r['radii_Mdisks_s_cpu']:.2f} M disks/s by CPU); {r['disk_hits_per_ray']:.1f} disk hits/ray; "
+              f"heuristic pass (M1=1, N1=16) {r['heuristic_s']:.1f} s wall, {r['heuristic_cpu_s']:.1f} s CPU")
 
 
 def memory_row(res: int, mp: int, n: int) -> dict:
     """A full ILFR render at res x res in this process: time and peak RSS."""
     scene = get_scene("cornell_box", res, res)
-    t0 = time.perf_counter()
-    m = render_ilfr(scene, mp=mp, n=n, seed=1).metadata
-    return {"res": res, "mp": mp, "n": n, "time_s": time.perf_counter() - t0, "pass2_s": m["time_pass2_s"],
-            "recon_Mrays_s": m["reconstruction_rays"] / m["time_pass2_s"] / 1e6, "peak_rss_GB": peak_rss_gb()}
+    with Timer() as t:
+        m = render_ilfr(scene, mp=mp, n=n, seed=1).metadata
+    return {"res": res, "mp": mp, "n": n, "time_s": t.wall, "cpu_s": t.cpu, "pass2_s": m["time_pass2_s"],
+            "peak_rss_GB": peak_rss_gb()}
 
 
 def scaling_rows(mp: int, scene_name: str = "cornell_box") -> list[dict]:
@@ -129,11 +151,13 @@ def scaling_rows(mp: int, scene_name: str = "cornell_box") -> list[dict]:
         scene = get_scene(scene_name, res, res)
         tracer = Tracer(scene)
         samples = sample_indirect(scene, tracer, np.where(indirect_mask(scene, tracer), mp, 0), seed=1)
-        rec = reconstruct(scene, tracer, Disks.build(samples, scene.epsilon), n, seed=1)
-        rows.append({"res": res, "n": n, "rays": rec.rays, "pass2_s": rec.time_s,
-                     "ns_per_ray_core": rec.time_s * 1e9 * CORES / rec.rays})
-        print(f"  {res:4d}x{res:<4d} N={n:5d}: P x N = {rec.rays:11d} rays, pass 2 {rec.time_s:7.2f} s, "
-              f"{rows[-1]['ns_per_ray_core']:6.0f} ns/ray/core", flush=True)
+        disks = Disks.build(samples, scene.epsilon)
+        with Timer() as t:
+            rec = reconstruct(scene, tracer, disks, n, seed=1)
+        rows.append({"res": res, "n": n, "rays": rec.rays, "pass2_s": t.wall, "pass2_cpu_s": t.cpu,
+                     "cpu_ns_per_ray": t.cpu * 1e9 / rec.rays, "peak_rss_GB": peak_rss_gb()})
+        print(f"  {res:4d}x{res:<4d} N={n:5d}: P x N = {rec.rays:10d} rays, pass 2 {t.wall:7.2f} s wall, "
+              f"{t.cpu:7.2f} s CPU = {rows[-1]['cpu_ns_per_ray']:5.0f} CPU ns/ray", flush=True)
     return rows
 
 
@@ -160,7 +184,7 @@ def main() -> None:
                                capture_output=True, text=True, check=True)
         out["memory"] = mem = json.loads(child.stdout.strip().splitlines()[-1])
         print(f"\n512x512 M_p={mem['mp']} N={mem['n']} (Cornell box, full render, fresh process): "
-              f"{mem['time_s']:.1f} s, pass 2 {mem['recon_Mrays_s']:.2f} M rays/s, peak RSS {mem['peak_rss_GB']:.2f} GB")
+              f"{mem['time_s']:.1f} s wall ({mem['cpu_s']:.1f} s CPU), peak RSS {mem['peak_rss_GB']:.2f} GB")
     if args.scaling:
         print(f"\nscaling of pass 2 (Cornell box, M_p={args.mp}):")
         out["scaling"] = scaling_rows(args.mp)

@@ -66,7 +66,7 @@ class Reconstruction:
 
     fallback_mask: np.ndarray  # [P] bool: pixels whose row is their pass-1 estimate
     nonfinite: int = 0  # direct-light samples that were NaN/Inf, zeroed
-    timings: dict = field(default_factory=dict)  # seconds per part of TIMED_PARTS
+    timings: dict = field(default_factory=dict)  # {part of TIMED_PARTS: (wall s, CPU s of all threads)}
 
     def supported_fraction(self, n: int) -> np.ndarray:
         """[P] N_s / N of the pixels (fallback pixels: 0)."""
@@ -144,15 +144,20 @@ _SHADE_DIMS = np.array([2, 3, 4, 8, 9, 7])
 
 @dataclass
 class _Clock:
-    """Accumulates wall time per named part (:data:`TIMED_PARTS`)."""
+    """Accumulates wall time and process CPU time (all threads) per named part (:data:`TIMED_PARTS`)."""
 
-    parts: dict = field(default_factory=lambda: dict.fromkeys(TIMED_PARTS, 0.0))
-    last: float = field(default_factory=time.perf_counter)
+    parts: dict = field(default_factory=lambda: {k: [0.0, 0.0] for k in TIMED_PARTS})
+    last: tuple = field(default_factory=lambda: (time.perf_counter(), time.process_time()))
 
     def tick(self, part: str) -> None:
-        now = time.perf_counter()
-        self.parts[part] += now - self.last
+        now = (time.perf_counter(), time.process_time())
+        for i in range(2):
+            self.parts[part][i] += now[i] - self.last[i]
         self.last = now
+
+    def timings(self) -> dict:
+        """{part: (wall s, CPU s)}."""
+        return {k: tuple(v) for k, v in self.parts.items()}
 
 
 @dataclass
@@ -330,4 +335,4 @@ def reconstruct(
         clock.tick("bookkeeping")
     mats = ReuseMatrices.concat(parts, disks.samples.num_samples) if keep_matrices else None
     return Reconstruction(direct, terms, n_support, mats, P * n, unsupported, int(fallback.sum()), hits_total,
-                          time.perf_counter() - t0, fallback, nonfinite, clock.parts)
+                          time.perf_counter() - t0, fallback, nonfinite, clock.timings())

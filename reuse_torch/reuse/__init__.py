@@ -10,6 +10,8 @@ One concept per module, each importing only those above it in this list:
 - :mod:`.disks`: samples + radii + BVH (:class:`~.disks.Disks`);
 - :mod:`.matrices`: the pixel reuse matrices A, B, the image A psi / N_s and the
   variance split (README, Methods M2-M4).
+- :mod:`.pixel_fold`: the pass-2 disk query fused with the fold of its weights
+  into the per-pixel terms, one parallel pass per block of pixels.
 
 Array types at the seams. The geometric core is numba over numpy: every
 function of :mod:`.bvh`, :mod:`.disk_query` and :mod:`.radii` takes numpy

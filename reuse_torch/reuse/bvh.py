@@ -27,8 +27,10 @@ LEAF_SIZE = 16
 BATCH_RAYS = 65536
 #: rays per parallel work item: buffers are allocated once per chunk, not per ray
 CHUNK = 128
-#: traversal stack; a median-split BVH over M disks is at most log2(M) + 2 deep
+#: traversal stack; the BVH is at most SAH_DEPTH + log2(M) + 2 deep (median splits below SAH_DEPTH)
 STACK = 128
+#: SAH splits down to this depth, median splits below it
+SAH_DEPTH = 48
 #: |q - h|^2 > R^2 (1 + 1e-9) means f = |q - h| / R >= 1 whatever the rounding: a cheap exact pre-test
 MISS_D2_FACTOR = 1.0 + 1e-9
 
@@ -95,8 +97,60 @@ def disk_bounds(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> 
 
 
 @njit(cache=True)
+def _half_area(lo, hi, order, idx, out, reverse):
+    """out[i] = half the surface area of the box around disks order[idx[0..i]] (or idx[i..] if reverse)."""
+    m = idx.shape[0]
+    bl = np.full(3, np.inf)
+    bh = np.full(3, -np.inf)
+    for j in range(m):
+        i = m - 1 - j if reverse else j
+        d = order[idx[i]]
+        for a in range(3):
+            bl[a] = min(bl[a], lo[d, a])
+            bh[a] = max(bh[a], hi[d, a])
+        ex, ey, ez = bh[0] - bl[0], bh[1] - bl[1], bh[2] - bl[2]
+        out[i] = ex * ey + ey * ez + ez * ex
+
+
+@njit(cache=True)
+def _sorted_on(cent, order, s, e, axis):
+    """Positions s + argsort of order[s:e]'s centroids on ``axis`` (stable: the build is deterministic)."""
+    keys = np.empty(e - s)
+    for i in range(e - s):
+        keys[i] = cent[order[s + i], axis]
+    return np.argsort(keys, kind="mergesort") + s
+
+
+@njit(cache=True)
+def _sah_split(lo, hi, cent, order, s, e, half_leaf, median):
+    """Reorder order[s:e] along the best axis and return the split index.
+
+    Surface area heuristic (MacDonald and Booth 1990): over the three
+    centroid axes and every split with >= half_leaf disks per side, minimise
+    area(left) n_left + area(right) n_right, areas of the exact disk boxes.
+    With ``median``, the split is the middle of the chosen axis (bounds the depth).
+    """
+    m = e - s
+    best_cost, best_axis, best_k = np.inf, 0, m // 2
+    left_a, right_a = np.empty(m), np.empty(m)
+    for axis in range(3):
+        idx = _sorted_on(cent, order, s, e, axis)
+        _half_area(lo, hi, order, idx, left_a, False)
+        _half_area(lo, hi, order, idx, right_a, True)
+        lo_k, hi_k = (m // 2, m // 2 + 1) if median else (half_leaf, m - half_leaf + 1)
+        for k in range(lo_k, hi_k):  # left = the first k disks
+            cost = left_a[k - 1] * k + right_a[k] * (m - k)
+            if cost < best_cost:
+                best_cost, best_axis, best_k = cost, axis, k
+    idx = _sorted_on(cent, order, s, e, best_axis)
+    seg = order[idx].copy()
+    order[s:e] = seg
+    return s + best_k
+
+
+@njit(cache=True)
 def _build_bvh(lo, hi, cent, leaf_size):
-    """Top-down median split on the widest centroid axis. Returns node arrays and the slot order."""
+    """Top-down SAH split (:func:`_sah_split`). Returns node arrays and the slot order."""
     m = lo.shape[0]
     half_leaf = max(1, (leaf_size + 1) // 2)  # every split leaves >= half_leaf disks per child
     max_nodes = 2 * (m // half_leaf + 1) + 1
@@ -110,13 +164,12 @@ def _build_bvh(lo, hi, cent, leaf_size):
     st_node = np.empty(STACK, np.int64)
     st_s = np.empty(STACK, np.int64)
     st_e = np.empty(STACK, np.int64)
+    st_d = np.zeros(STACK, np.int64)
     st_node[0], st_s[0], st_e[0] = 0, 0, m
     sp, n_nodes = 1, 1
     while sp > 0:
         sp -= 1
-        node, s, e = st_node[sp], st_s[sp], st_e[sp]
-        cmin = np.full(3, np.inf)
-        cmax = np.full(3, -np.inf)
+        node, s, e, depth = st_node[sp], st_s[sp], st_e[sp], st_d[sp]
         for a in range(3):
             node_lo[node, a] = np.inf
             node_hi[node, a] = -np.inf
@@ -125,28 +178,15 @@ def _build_bvh(lo, hi, cent, leaf_size):
             for a in range(3):
                 node_lo[node, a] = min(node_lo[node, a], lo[d, a])
                 node_hi[node, a] = max(node_hi[node, a], hi[d, a])
-                cmin[a] = min(cmin[a], cent[d, a])
-                cmax[a] = max(cmax[a], cent[d, a])
         if e - s <= leaf_size:
             start[node], count[node] = s, e - s
             continue
-        axis = 0
-        for a in range(1, 3):
-            if cmax[a] - cmin[a] > cmax[axis] - cmin[axis]:
-                axis = a
-        keys = np.empty(e - s)
-        for i in range(s, e):
-            keys[i - s] = cent[order[i], axis]
-        perm = np.argsort(keys, kind="mergesort")
-        seg = order[s:e].copy()
-        for i in range(e - s):
-            order[s + i] = seg[perm[i]]
-        mid = (s + e) // 2
+        mid = _sah_split(lo, hi, cent, order, s, e, half_leaf, depth >= SAH_DEPTH)
         lchild, rchild = n_nodes, n_nodes + 1
         n_nodes += 2
         left[node], right[node] = lchild, rchild
-        st_node[sp], st_s[sp], st_e[sp] = rchild, mid, e
-        st_node[sp + 1], st_s[sp + 1], st_e[sp + 1] = lchild, s, mid
+        st_node[sp], st_s[sp], st_e[sp], st_d[sp] = rchild, mid, e, depth + 1
+        st_node[sp + 1], st_s[sp + 1], st_e[sp + 1], st_d[sp + 1] = lchild, s, mid, depth + 1
         sp += 2
     return (node_lo[:n_nodes].copy(), node_hi[:n_nodes].copy(), left[:n_nodes].copy(),
             right[:n_nodes].copy(), start[:n_nodes].copy(), count[:n_nodes].copy(), order)

@@ -49,42 +49,39 @@ def _ray_scratch(cap):
 
 
 @njit(cache=True)
-def _grow(disk, ray, w, need):
-    """The entry buffers (disk [E], ray [E], w [E]) grown to hold at least ``need`` entries."""
-    cap = _pow2_at_least(need)
-    d2, r2, w2 = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
-    d2[: disk.shape[0]], r2[: disk.shape[0]], w2[: disk.shape[0]] = disk, ray, w
-    return d2, r2, w2
+def _grown(a, need):
+    """``a`` [E] if it holds ``need`` entries, else a copy with room for the next power of two >= need."""
+    if a.shape[0] >= need:
+        return a
+    b = np.empty(_pow2_at_least(need), a.dtype)
+    b[: a.shape[0]] = a
+    return b
 
 
 @njit(cache=True, error_model="numpy")
-def _query_into(bvh, ox, oy, oz, wx, wy, wz, eps, scratch, counters, r, disk, ray, w, n_e):
-    """Steps 1-6 for one ray r, its entries (disk, ray r, u) appended from n_e on.
+def _query_into(bvh, ox, oy, oz, wx, wy, wz, eps, scratch, arcs, counters, r, disk, ray, w, n_e):
+    """Steps 1-6 for one ray r, its entries (disk, ray r, u) written from n_e on.
 
-    Returns (supported, n_e, n_hits, scratch, disk, ray, w): buffers may come back larger.
+    The entry buffers must have room for as many entries as the hit buffer
+    has hits. Returns (n_e after, n_hits), n_e = -1 if unsupported and
+    n_hits > capacity if the hit buffer overflowed (nothing written).
     """
-    hits = scratch[0]
+    hits, k_z, k_pos, sd, sback, sid = scratch
     n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, eps, np.inf, hits)
-    if n_hits > hits.slot.shape[0]:  # re-run with room for every hit, as query_disks does
-        scratch = _ray_scratch(_pow2_at_least(n_hits))
-        hits = scratch[0]
-        n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, eps, np.inf, hits)
+    if n_hits > hits.slot.shape[0]:
+        return -1, n_hits
     for q in range(NUM_COUNTERS):
         counters[q] = 0
-    _, k_z, k_pos, sd, sback, sid = scratch
     nk = _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid)
-    arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
     lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters)
     if lo < 0:
-        return False, n_e, n_hits, scratch, disk, ray, w
-    if n_e + hi - lo > disk.shape[0]:
-        disk, ray, w = _grow(disk, ray, w, n_e + hi - lo)
+        return -1, n_hits
     for i in range(lo, hi):
         if sback[i]:
             continue  # colour 0: in the normaliser, not in the output
         disk[n_e], ray[n_e], w[n_e] = sid[i], r, (1.0 - sd[i, _F]) / total
         n_e += 1
-    return True, n_e, n_hits, scratch, disk, ray, w
+    return n_e, n_hits
 
 
 @njit(cache=True)
@@ -159,7 +156,9 @@ def fold_kernel(bvh, orig, dirs, cast, rho, n, eps, has_disks, psi, s2, fb_ptr, 
     group = max(1, CHUNK // n)
     n_groups = (B + group - 1) // group
     for g in prange(n_groups):
-        scratch = _ray_scratch(HIT_CAP)
+        cap = HIT_CAP
+        scratch = _ray_scratch(cap)
+        arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
         counters = np.zeros(NUM_COUNTERS, np.int64)
         disk, ray, w = np.empty(32 * n, np.int64), np.empty(32 * n, np.int64), np.empty(32 * n)
         for j in range(g * group, min(B, (g + 1) * group)):
@@ -171,12 +170,19 @@ def fold_kernel(bvh, orig, dirs, cast, rho, n, eps, has_disks, psi, s2, fb_ptr, 
                 if not has_disks:
                     unsup += 1
                     continue
-                ok, n_e, nh, scratch, disk, ray, w = _query_into(
-                    bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2], eps,
-                    scratch, counters, r, disk, ray, w, n_e)
+                while True:
+                    if n_e + cap > disk.shape[0]:
+                        disk, ray, w = _grown(disk, n_e + cap), _grown(ray, n_e + cap), _grown(w, n_e + cap)
+                    n_out, nh = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
+                                            dirs[r, 2], eps, scratch, arcs, counters, r, disk, ray, w, n_e)
+                    if nh <= cap:
+                        break
+                    cap = _pow2_at_least(nh)  # re-run with room for every hit, as query_disks does
+                    scratch = _ray_scratch(cap)
                 hits_j += nh
-                if ok:
+                if n_out >= 0:
                     ns += 1
+                    n_e = n_out
                 else:
                     unsup += 1
             n_unsupported[j], n_hits[j] = unsup, hits_j
