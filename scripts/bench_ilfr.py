@@ -12,7 +12,7 @@ Everything is measured in one run, on one machine state (README, Method M13):
    reconstruction ray (``Reconstruction.timings``) in ns per ray per core,
    i.e. wall time x cores / rays;
 3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
-   N = 512 (run in a fresh process, so earlier renders do not count);
+   N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
 4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
    N = 64 and N from 64 to 1024 at 128x128, as ns per ray per core (linear
    scaling: a flat column).
@@ -167,20 +167,23 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--mp", type=int, default=4)
-    ap.add_argument("--memory", action="store_true", help="peak memory of a 512x512, N = 512 render (subprocess)")
+    ap.add_argument("--memory", action="store_true", help="peak memory of a 512x512 render (subprocess)")
+    ap.add_argument("--memory-n", type=int, default=512, help="N of the memory render (pass 2 runs in blocks "
+                                                               "of 128 k rays, so its memory barely depends on N)")
     ap.add_argument("--scaling", action="store_true", help="pass-2 time against P x N")
     ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     if args.memory_child:
-        print(json.dumps(memory_row(512, args.mp, 512)))
+        print(json.dumps(memory_row(512, args.mp, args.memory_n)))
         return
     warm = get_scene("cornell_box", 16, 16)
     render_ilfr(warm, mp=1, n=4, tracer=Tracer(warm))  # numba caches
     out = {"renders": [scene_row(s, args.res, args.mp, args.n) for s in args.scenes]}
     print_rows(out["renders"])
     if args.memory:
-        child = subprocess.run([sys.executable, __file__, "--memory-child", "--mp", str(args.mp)],
+        child = subprocess.run([sys.executable, __file__, "--memory-child", "--mp", str(args.mp),
+                                "--memory-n", str(args.memory_n)],
                                capture_output=True, text=True, check=True)
         out["memory"] = mem = json.loads(child.stdout.strip().splitlines()[-1])
         print(f"\n512x512 M_p={mem['mp']} N={mem['n']} (Cornell box, full render, fresh process): "
