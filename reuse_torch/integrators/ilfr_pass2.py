@@ -119,20 +119,23 @@ def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tenso
     K = len(o)
     rows = np.arange(K) if rows is None else np.asarray(rows, np.int64)
     R = K if num_rays is None else int(num_rays)
+    inside = tracer.intersect(o, d).mask.numpy() if K else np.zeros(0, bool)
+    return rows_query(disks, R, rows[inside], o.numpy()[inside], d.numpy()[inside], eps)
+
+
+def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndarray, eps: float) -> SceneDiskQuery:
+    """The disk query of rays o, d [K, 3] as CSR rows ``cast`` [K] (increasing) of R; the other rows are
+    supported and empty (L~ = 0)."""
     supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
+    supported[cast] = False  # until the disks support them
     disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
-    if K:
-        inside = tracer.intersect(o, d).mask.numpy()
-        cast = np.flatnonzero(inside)
-        supported[rows[cast]] = False  # until the disks support them
-        if len(cast) and disks.samples.num_samples > 0:
-            q = query_disks(disks.bvh, o.numpy()[cast], d.numpy()[cast], eps)
-            counts[rows[cast]], supported[rows[cast]] = np.diff(q.ray_ptr), q.supported
-            disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
+    if len(cast) and disks.samples.num_samples > 0:
+        q = query_disks(disks.bvh, o, d, eps)
+        counts[cast], supported[cast] = np.diff(q.ray_ptr), q.supported
+        disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
     ray_ptr = np.zeros(R + 1, np.int64)
     np.cumsum(counts, out=ray_ptr[1:])
     return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
-
 
 
 #: the parts of a reconstruction timed in :attr:`Reconstruction.timings` (seconds), in pipeline order
@@ -248,7 +251,8 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
     M = disks.samples.num_samples
     B = len(block.cast) // n
     if keep_matrices:
-        q = _block_query(disks, block, eps)
+        cast = np.flatnonzero(block.cast)
+        q = rows_query(disks, len(block.cast), cast, block.orig[cast], block.dirs[cast], eps)
         mats = aggregate_pixels(q.ray_ptr, q.disk_idx, q.weight, block.rho, q.supported, n, M, fallback)
         unsup = (~q.supported).reshape(B, n).sum(1)
         return mats.pixel_terms(psi, s2), mats.n_support, unsup, q.disk_hits, mats
@@ -261,22 +265,6 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
                 terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits)
     return terms, n_support, n_unsup, int(n_hits.sum()), None
-
-
-def _block_query(disks: Disks, block: _Block, eps: float) -> SceneDiskQuery:
-    """The block's disk query as CSR rows over all its R rays (uncast rows: supported, empty)."""
-    R = len(block.cast)
-    cast = np.flatnonzero(block.cast)
-    supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
-    supported[cast] = False
-    disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
-    if len(cast) and disks.samples.num_samples > 0:
-        q = query_disks(disks.bvh, block.orig[cast], block.dirs[cast], eps)
-        counts[cast], supported[cast] = np.diff(q.ray_ptr), q.supported
-        disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
-    ray_ptr = np.zeros(R + 1, np.int64)
-    np.cumsum(counts, out=ray_ptr[1:])
-    return SceneDiskQuery(ray_ptr, disk_idx, weight, supported, hits)
 
 
 def reconstruct(
