@@ -137,6 +137,17 @@ class Camera:
         return torch.from_numpy(o), torch.from_numpy(d)
 
 
+    def rays_numpy(self, pixel: np.ndarray, jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`generate_rays` on numpy arrays: pixel [R] int64, jitter [R, 2]; origins and directions [R, 3].
+
+        The same kernel (:func:`ray_direction`), so the same bits, without the torch wrapping.
+        """
+        d = np.empty((len(pixel), 3))
+        _ray_directions(np.ascontiguousarray(pixel, np.int64), np.ascontiguousarray(jitter, np.float64),
+                        *self.ray_constants(), d)
+        return np.broadcast_to(np.asarray(self.origin, np.float64), d.shape).copy(), d
+
+
 @numba.njit(cache=True, inline="always")
 def ray_direction(pixel, jx, jy, width, height, tan_half, aspect, right, up, fwd):
     """Unit direction of the camera ray through pixel ``pixel`` + (jx, jy) (linear index, y down).

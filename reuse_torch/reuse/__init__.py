@@ -11,7 +11,9 @@ One concept per module, each importing only those above it in this list:
 - :mod:`.matrices`: the pixel reuse matrices A, B, the image A psi / N_s and the
   variance split (README, Methods M2-M4), rows grouped over windows (M8);
 - :mod:`.aaf_filter`: the AAF filter's tap weights, random picks, the separable
-  image and the filter as reuse matrices (README, Method M8).
+  image and the filter as reuse matrices (README, Method M8);
+- :mod:`.pixel_fold`: the pass-2 disk query fused with the fold of its weights
+  into the per-pixel terms, one parallel pass per block of pixels.
 
 Array types at the seams. The geometric core is numba over numpy: every
 function of :mod:`.bvh`, :mod:`.disk_query` and :mod:`.radii` takes numpy
