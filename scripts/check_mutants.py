@@ -20,15 +20,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: name -> (file, original text, broken text, what it breaks)
+#: name -> (files, original text, broken text, what it breaks); the text is replaced in every file given
 MUTANTS = {
-    "psi": ("reuse_torch/integrators/ilfr.py", "psi=psi.numpy(),", "psi=1.05 * psi.numpy(),",
+    "psi": (("reuse_torch/integrators/ilfr.py",), "psi=psi.numpy(),", "psi=1.05 * psi.numpy(),",
             "cached sample values psi inflated by 5%"),
-    "radii2": ("reuse_torch/reuse/disks.py", "radii = compute_radii(", "radii = 2 * compute_radii(",
+    "radii2": (("reuse_torch/reuse/disks.py",), "radii = compute_radii(", "radii = 2 * compute_radii(",
                "disk radii doubled after shrinking"),
-    "k48": ("reuse_torch/reuse/radii.py", "K_NEIGHBOURS = 12", "K_NEIGHBOURS = 48",
+    "k48": (("reuse_torch/reuse/radii.py",), "K_NEIGHBOURS = 12", "K_NEIGHBOURS = 48",
             "48 nearest neighbours for the radii instead of 12"),
-    "weights": ("reuse_torch/reuse/disk_query.py", "(1.0 - sd[i, _F]) / total", "1.0 / total",
+    "weights": (("reuse_torch/reuse/disk_query.py", "reuse_torch/reuse/pixel_fold.py"), "(1.0 - sd[i, _F]) / total", "1.0 / total",
                 "disk weights not the normalised tent (1 - f) / sum(1 - f)"),
 }
 TESTS = ["tests/test_physics.py", "tests/test_disks.py", "tests/test_ilfr.py", "tests/test_adaptive.py"]
@@ -47,12 +47,13 @@ def make_copy(dest: Path, mutant: str) -> None:
         src = ROOT / f
         if src.is_file():
             target.write_bytes(src.read_bytes())
-    path, old, new, _ = MUTANTS[mutant]
-    text = (dest / path).read_text()
-    if text.count(old) != 1:
-        raise SystemExit(f"check_mutants: {path}: the text {old!r} of mutant {mutant!r} occurs "
-                         f"{text.count(old)} times (update MUTANTS)")
-    (dest / path).write_text(text.replace(old, new))
+    paths, old, new, _ = MUTANTS[mutant]
+    for path in paths:
+        text = (dest / path).read_text()
+        if text.count(old) != 1:
+            raise SystemExit(f"check_mutants: {path}: the text {old!r} of mutant {mutant!r} occurs "
+                             f"{text.count(old)} times (update MUTANTS)")
+        (dest / path).write_text(text.replace(old, new))
 
 
 def failing_tests(dest: Path, tests: list[str]) -> list[str]:

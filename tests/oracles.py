@@ -90,8 +90,9 @@ def _bf_conflict(ha, na, ra, hb, nb, rb):
     return not (abs(na[0] * d[0] + na[1] * d[1] + na[2] * d[2]) < min(ra, rb))
 
 
-def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: float) -> DiskQueryResult:
-    """Steps 1-6 of README, Method M6, by testing every ray against every disk (O(R M), tests only)."""
+def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: float, band=None) -> DiskQueryResult:
+    """Steps 1-6 of README, Method M6, by testing every ray against every disk (O(R M), tests only);
+    ``band`` [R, 2]: only disk hits with band[r, 0] < t < band[r, 1] (default: t > eps)."""
     h = as_f64(centres, "centres")
     n = as_f64(normals, "normals")
     rad = as_f64(radii, "radii", cols=None)
@@ -111,7 +112,8 @@ def query_disks_bruteforce(centres, normals, radii, origins, directions, eps: fl
             t = num / den
             qx, qy, qz = x[0] + t * d[0] - h[:, 0], x[1] + t * d[1] - h[:, 1], x[2] + t * d[2] - h[:, 2]
             f = np.sqrt(qx * qx + qy * qy + qz * qz) / rad
-            hit = (den != 0) & (t > eps) & (f < 1.0)
+            lo, hi = (eps, np.inf) if band is None else band[r]
+            hit = (den != 0) & (t > lo) & (t < hi) & (f < 1.0)
             # step 2
             back = num >= 0
             z = d[0] * hx + d[1] * hy + d[2] * hz

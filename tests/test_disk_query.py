@@ -116,6 +116,36 @@ def disk_grid(z, spacing=0.1, radius=0.15, half=1.0, normal=(0.0, 0.0, 1.0)):
     return h, np.tile(normal, (len(h), 1)), np.full(len(h), radius)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depth_band_matches_bruteforce(seed):
+    """The scene-guided query (README, Method M6.7): per-ray bands [t_min, t_max] against the brute force with the
+    same bands; the faithful band (eps, inf) gives the default query bit for bit."""
+    from reuse_torch.reuse.disk_query import depth_band
+
+    h, n, r, rng = random_disks(seed)
+    x, w = random_rays(rng, 1000)
+    band = depth_band(rng.uniform(0.05, 1.2, len(x)), EPS)
+    bvh = build_disk_bvh(h, n, r)
+    fast = query_disks(bvh, x, w, EPS, band=band)
+    assert_same(fast, query_disks_bruteforce(h, n, r, x, w, EPS, band=band))
+    faithful = query_disks(bvh, x, w, EPS)
+    assert_same(query_disks(bvh, x, w, EPS, band=depth_band(None, EPS, len(x))), faithful)
+    assert fast.num_hits.sum() < faithful.num_hits.sum()  # the band did drop hits
+
+
+def test_scene_band_ignores_disks_behind_the_hit_surface():
+    """A ray that hits a surface with no disk where it lands must not take the colour of disks behind it."""
+    from reuse_torch.reuse.disk_query import depth_band
+
+    back = disk_grid(-1.0)  # disks on a plane behind the surface the rays hit (at z = 0, none there)
+    x = np.tile([0.0, 0.0, 1.0], (4, 1))
+    w = np.tile([0.0, 0.0, -1.0], (4, 1))
+    bvh = build_disk_bvh(*back)
+    assert query_disks(bvh, x, w, EPS).supported.all()  # the faithful query takes the plane behind
+    banded = query_disks(bvh, x, w, EPS, band=depth_band(np.full(4, 1.0), EPS))
+    assert not banded.supported.any() and banded.num_hits.sum() == 0
+
+
 def test_occluding_layers_take_the_front_one():
     front = disk_grid(0.0)
     back = disk_grid(-1.0)

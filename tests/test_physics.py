@@ -68,14 +68,15 @@ def test_ilfr_blocks_agree_with_the_path_tracer(cornell32):
     """Per 8 x 8 block, ILFR's indirect light (M_p = 8, N = 128, 4 seeds) against the path tracer (4 x 1024 spp).
 
     z = (mean_ILFR - mean_path) / sqrt(se_ILFR^2 + se_path^2) per block (16 blocks).
-    Measured: correct code chi^2/dof = 5.5 (ILFR's residual bias of -1.7% on
-    the Cornell box's indirect light, README, Method M6.7), disk radii doubled
-    34, psi + 5% 20; so chi^2/dof < 12 and the total within 3%.
+    Measured with the scene-guided query (README, Method M6.7): chi^2/dof = 1.2,
+    total 0.9945 +- 0.0026 (the faithful disks-only query: 5.5 and 0.9835); the
+    broken copies of scripts/check_mutants.py are listed in results/README.md.
+    Bounds: chi^2/dof < 4, the total within 2%.
     """
     scene, tracer, refs = cornell32
     runs = np.stack([blocks(render_ilfr(scene, mp=8, n=128, seed=s, tracer=tracer).layers["indirect"]) for s in range(4)])
     z = (runs.mean(0) - refs.mean(0)) / np.sqrt(runs.var(0, ddof=1) / 4 + refs.var(0, ddof=1) / 4)
     chi2 = float((z ** 2).mean())
     total = runs.mean() / refs.mean()
-    assert chi2 < 12, f"chi^2/dof {chi2:.1f}; z per block:\n{np.round(z, 1)}"
-    assert abs(total - 1) < 0.03, total
+    assert chi2 < 4, f"chi^2/dof {chi2:.1f}; z per block:\n{np.round(z, 1)}"
+    assert abs(total - 1) < 0.02, total

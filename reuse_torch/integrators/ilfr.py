@@ -26,7 +26,7 @@ twice; leaving Le(h) out keeps I unbiased against the path-traced reference.
 from __future__ import annotations
 
 import time
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import numpy as np
 import torch
@@ -173,6 +173,7 @@ def recursive_filter(
     seed: int,
     gather_rays: int = 16,
     passes: int = 1,
+    query: str = "scene",
 ) -> np.ndarray:
     """Filtered psi [M, 3] (README, Method M6, recursive filtering): Jacobi updates
     psi_s <- direct_s + rho_s mean_{supported g} L~_g, with G gather rays per
@@ -190,7 +191,7 @@ def recursive_filter(
     nrm = torch.from_numpy(s.normal)[src]
     o = torch.from_numpy(s.centre)[src] + scene.epsilon * nrm
     d = cosine_hemisphere(rng.uniform(key, gid, 0, 2), nrm)
-    q = query_in_scene(tracer, disks, o, d, scene.epsilon)
+    q = query_in_scene(tracer, disks, o, d, scene.epsilon, query=query)
     rows, idx, wgt = np.repeat(np.arange(len(gid)), np.diff(q.ray_ptr)), q.disk_idx, q.weight
     sup = q.supported.reshape(M, gather_rays)
     n_sup = sup.sum(1)[:, None]
@@ -215,6 +216,9 @@ class IlfrParams(Parameters):
     variance_maps: bool = Field(False, description="also write V, C (eq. 3 terms) and the predicted variance")
     r_max_factor: Optional[Annotated[float, Field(gt=0.0)]] = Field(
         None, description="clamp disk radii at this multiple of their median (an ablation), null: no clamp")
+    query: Literal["scene", "disks"] = Field(
+        "scene", description="pass-2 disk query: disks near each ray's scene hit (scene) or the disks alone (disks, "
+                             "ilfr.md's faithful query; biased low, README M6.7)")
 
 
 def ilfr_summary_lines(metadata: dict) -> list[str]:
@@ -266,12 +270,12 @@ class Ilfr(Method):
         progress.update(M)
         t2 = time.perf_counter()
         progress.stage("recursive filtering")
-        psi = (recursive_filter(scene, tracer, disks, seed, p.gather_rays, p.recursive_passes)
+        psi = (recursive_filter(scene, tracer, disks, seed, p.gather_rays, p.recursive_passes, p.query)
                if p.recursive_passes else samples.psi)
         progress.update(M * p.gather_rays * p.recursive_passes)
         s2 = sample_variance(samples) if p.variance_maps else None
         progress.stage("reconstruction")
-        rec = reconstruct(scene, tracer, disks, p.n, seed, psi=psi, psi_var=s2, progress=progress)
+        rec = reconstruct(scene, tracer, disks, p.n, seed, psi=psi, psi_var=s2, progress=progress, query=p.query)
         t3 = time.perf_counter()
         layers = image_layers(cam, image=rec.direct + rec.terms.indirect, direct=rec.direct,
                               indirect=rec.terms.indirect, heuristic=rec.terms.heuristic,
@@ -281,7 +285,7 @@ class Ilfr(Method):
             layers.update(image_layers(cam, V=rec.terms.V / ns2, C=rec.terms.C / ns2,
                                        predicted_variance=rec.terms.predicted_variance(rec.n_support)))
         meta = {
-            "method": "ilfr", "scene": scene.name, "seed": seed, "mp": p.mp, "n": p.n, "width": cam.width,
+            "method": "ilfr", "scene": scene.name, "seed": seed, "mp": p.mp, "n": p.n, "query": p.query, "width": cam.width,
             "height": cam.height, "indirect_samples": samples.num_samples, "pass1_rays": int(samples.rays.sum()),
             "samples_spent": int(samples.rays.sum()), "escaped": samples.escaped,
             "pixels_without_indirect": int((~needs).sum()), "recursive_passes": p.recursive_passes,

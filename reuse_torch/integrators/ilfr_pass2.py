@@ -40,7 +40,7 @@ from .. import rng, shading
 from ..film import sum_samples
 from ..progress import NO_PROGRESS, Progress
 from ..reuse.bvh import build_disk_bvh
-from ..reuse.disk_query import query_disks
+from ..reuse.disk_query import depth_band, query_disks
 from ..reuse.disks import Disks
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..reuse.pixel_fold import fold_kernel
@@ -105,7 +105,7 @@ class SceneDiskQuery:
 
 
 def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tensor, eps: float,
-                   rows: np.ndarray | None = None, num_rays: int | None = None) -> SceneDiskQuery:
+                   rows: np.ndarray | None = None, num_rays: int | None = None, query: str = "scene") -> SceneDiskQuery:
     """The disk query (README, Method M6, steps 1-6) of rays o, d [K, 3] that stay in the scene.
 
     The result has one row per ray of a batch of ``num_rays``: ray j is row
@@ -114,23 +114,43 @@ def query_in_scene(tracer: Tracer, disks: Disks, o: torch.Tensor, d: torch.Tenso
     surface, or a black one). A ray that leaves the scene (one Embree query
     tells) sees the black sky: it is supported with L~ = 0 and needs no disk
     query. Pass 1 makes no disks for escaped rays, so without this test open
-    scenes come out too bright.
+    scenes come out too bright. ``query`` picks the disk hits a ray may use
+    (:func:`scene_band`).
     """
     K = len(o)
     rows = np.arange(K) if rows is None else np.asarray(rows, np.int64)
     R = K if num_rays is None else int(num_rays)
-    inside = tracer.intersect(o, d).mask.numpy() if K else np.zeros(0, bool)
-    return rows_query(disks, R, rows[inside], o.numpy()[inside], d.numpy()[inside], eps)
+    hit = tracer.intersect(o, d) if K else None
+    cast, band = scene_band(tracer.scene, hit, eps, query) if K else (np.zeros(0, bool), np.zeros((0, 2)))
+    return rows_query(disks, R, rows[cast], o.numpy()[cast], d.numpy()[cast], eps, band[cast])
 
 
-def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndarray, eps: float) -> SceneDiskQuery:
-    """The disk query of rays o, d [K, 3] as CSR rows ``cast`` [K] (increasing) of R; the other rows are
-    supported and empty (L~ = 0)."""
+def scene_band(scene: Scene, hit, eps: float, query: str) -> tuple[np.ndarray, np.ndarray]:
+    """(cast [K] bool, band [K, 2]) of K rays from their scene hits ``hit`` (README, Method M6.7).
+
+    cast: the rays to query against the disks: those that hit the scene and,
+    with ``query="scene"``, hit a surface that reflects light (a ray that hits
+    a black surface or an emitter is supported with L~ = 0: no disk lies on
+    it, and its emission is direct light). band: the depth band of each ray's
+    disk hits (:func:`~reuse_torch.reuse.disk_query.depth_band`).
+    """
+    cast = hit.mask.numpy().copy()
+    if query == "scene":
+        lit = scene._cached("reflecting_faces", lambda: scene.albedo().numpy().max(1) > 0)
+        cast &= lit[np.clip(hit.prim.numpy(), 0, None)]
+    t = np.where(cast, hit.t.numpy(), np.inf)
+    return cast, depth_band(t, eps, mode=query)
+
+
+def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndarray, eps: float,
+               band: np.ndarray | None = None) -> SceneDiskQuery:
+    """The disk query of rays o, d [K, 3] (depth ``band`` [K, 2], default the faithful one) as CSR rows
+    ``cast`` [K] (increasing) of R; the other rows are supported and empty (L~ = 0)."""
     supported, counts = np.ones(R, bool), np.zeros(R, np.int64)
     supported[cast] = False  # until the disks support them
     disk_idx, weight, hits = np.zeros(0, np.int64), np.zeros(0), 0
     if len(cast) and disks.samples.num_samples > 0:
-        q = query_disks(disks.bvh, o, d, eps)
+        q = query_disks(disks.bvh, o, d, eps, band=band)
         counts[cast], supported[cast] = np.diff(q.ray_ptr), q.supported
         disk_idx, weight, hits = q.disk_idx, q.weight, q.total_hits
     ray_ptr = np.zeros(R + 1, np.int64)
@@ -168,7 +188,7 @@ class _Block:
     """One block's reconstruction rays, a row per camera ray (R = B n).
 
     orig, dirs [R, 3]: the reconstruction rays; cast [R] bool: queried
-    against the disks; rho [R, 3]: c_{p,i} (0 where the camera ray saw no lit
+    against the disks; band [R, 2]: the depth band of their disk hits; rho [R, 3]: c_{p,i} (0 where the camera ray saw no lit
     surface); light [R, 3]: the direct-light samples; nonfinite: how many of
     those were zeroed.
     """
@@ -176,20 +196,23 @@ class _Block:
     orig: np.ndarray
     dirs: np.ndarray
     cast: np.ndarray
+    band: np.ndarray
     rho: np.ndarray
     light: np.ndarray
     nonfinite: int
 
 
 def _shade(scene: Scene, tracer: Tracer, pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, nee: bool, extend: bool):
-    """:func:`reuse_torch.shading.shade_vertices` on L vertices (MIS, no roulette): the :class:`VertexShading`."""
+    """:func:`reuse_torch.shading.shade_vertices` on L vertices (MIS, no roulette): the :class:`VertexShading`
+    (the face and emitter tables of the path kernel, without its vertex and normal arrays)."""
     v = shading.VertexShading.empty(len(pos))
-    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene), tracer.scale,
+    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene)[2:], tracer.scale,
                            shading.MIS, nee, extend, False, *v)
     return v
 
 
-def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock) -> _Block:
+def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock,
+                 query: str = "scene") -> _Block:
     """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light."""
     pix = np.repeat(pixels, n)
     R = len(pix)
@@ -218,13 +241,16 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
     orig[rows], dirs[rows], rho[rows] = v.next_origin[keep], v.next_dir[keep], v.next_beta[keep]
     sec = tracer.intersect(torch.from_numpy(orig[rows]), torch.from_numpy(dirs[rows]))
     inside = sec.mask.numpy()
-    cast[rows[inside]] = True
+    queried, band_rows = scene_band(scene, sec, scene.epsilon, query)
+    cast[rows[queried]] = True
+    band = np.tile(np.array([scene.epsilon, np.inf]), (R, 1))
+    band[rows] = band_rows
     clock.tick("scene rays")
     _add_bsdf_light(scene, tracer, sec, keep[inside], rows[inside], v, light)
     bad = ~np.isfinite(light).all(1)  # a NaN/Inf sample becomes a black one (and is counted)
     light[bad] = 0.0
     clock.tick("BSDF-sampled light")
-    return _Block(orig, dirs, cast, rho, light, int(bad.sum()))
+    return _Block(orig, dirs, cast, band, rho, light, int(bad.sum()))
 
 
 def _add_bsdf_light(scene: Scene, tracer: Tracer, sec, keep, rows, v, light: np.ndarray) -> None:
@@ -252,7 +278,7 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
     B = len(block.cast) // n
     if keep_matrices:
         cast = np.flatnonzero(block.cast)
-        q = rows_query(disks, len(block.cast), cast, block.orig[cast], block.dirs[cast], eps)
+        q = rows_query(disks, len(block.cast), cast, block.orig[cast], block.dirs[cast], eps, block.band[cast])
         mats = aggregate_pixels(q.ray_ptr, q.disk_idx, q.weight, block.rho, q.supported, n, M, fallback)
         unsup = (~q.supported).reshape(B, n).sum(1)
         return mats.pixel_terms(psi, s2), mats.n_support, unsup, q.disk_hits, mats
@@ -260,7 +286,7 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
     n_support, n_unsup, n_hits = np.zeros(B), np.zeros(B, np.int64), np.zeros(B, np.int64)
     fb_ptr, fb_idx, fb_rho, fb_count = fallback
     bvh = disks.bvh if disks.bvh is not None else build_disk_bvh(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
-    fold_kernel(bvh, block.orig, block.dirs, block.cast, block.rho, n, float(eps), M > 0,
+    fold_kernel(bvh, block.orig, block.dirs, block.cast, block.band, block.rho, n, M > 0,
                 np.ascontiguousarray(psi, np.float64), np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64),
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
                 terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits)
@@ -279,6 +305,7 @@ def reconstruct(
     tag: int = rng.PASS_RECONSTRUCT,
     progress: Progress = NO_PROGRESS,
     rays_per_chunk: int = 1 << 17,
+    query: str = "scene",
 ) -> Reconstruction:
     """Pass 2: ``n`` reconstruction rays per pixel, folded into per-pixel terms (README, Method M6, pass 2).
 
@@ -291,7 +318,9 @@ def reconstruct(
     A ray the disks do not support is left out of N_s; a pixel with no
     supported ray falls back to its own pass-1 estimate. The matrices are
     kept only with ``keep_matrices`` (at N = 512 they hold ~10^3 entries per
-    pixel); the time of each part is in ``Reconstruction.timings``.
+    pixel); the time of each part is in ``Reconstruction.timings``. ``query``:
+    ``"scene"`` (default) uses only the disks near each ray's own scene hit,
+    ``"disks"`` the faithful query of the disks alone (README, Method M6.7).
     """
     t0 = time.perf_counter()
     clock = _Clock()
@@ -306,7 +335,7 @@ def reconstruct(
     step = max(1, rays_per_chunk // max(n, 1))
     for p0 in range(0, P, step):
         p1 = min(P, p0 + step)
-        block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock)
+        block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock, query)
         t_b, ns_b, unsup_b, hits_b, mats = _fold_block(disks, block, n, scene.epsilon, psi, psi_var,
                                                        fallback_rows.rows(p0, p1), keep_matrices)
         clock.tick("disk query + fold")

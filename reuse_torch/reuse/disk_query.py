@@ -311,8 +311,9 @@ def _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _query_kernel(bvh, orig, dirs, eps, hit_cap, out_idx, out_w, out_cnt, supported, counters):
-    """Steps 1-6 for rays [R] against the :class:`DiskBVH` ``bvh``, up to ``hit_cap`` hits and
+def _query_kernel(bvh, orig, dirs, band, hit_cap, out_idx, out_w, out_cnt, supported, counters):
+    """Steps 1-6 for rays [R] against the :class:`DiskBVH` ``bvh`` (disk hits with band[r, 0] < t < band[r, 1]),
+    up to ``hit_cap`` hits and
     out_idx.shape[1] entries per ray: out_cnt[i] = number of entries, or -1 if a buffer overflowed."""
     n_rays, out_cap = orig.shape[0], out_idx.shape[1]
     n_chunks = (n_rays + CHUNK - 1) // CHUNK
@@ -327,7 +328,7 @@ def _query_kernel(bvh, orig, dirs, eps, hit_cap, out_idx, out_w, out_cnt, suppor
         for r in range(c * CHUNK, min(n_rays, (c + 1) * CHUNK)):
             ox, oy, oz = orig[r, 0], orig[r, 1], orig[r, 2]
             wx, wy, wz = dirs[r, 0], dirs[r, 1], dirs[r, 2]
-            n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, eps, np.inf, hits)
+            n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], hits)
             for q in range(NUM_COUNTERS):
                 counters[r, q] = 0
             counters[r, HITS] = n_hits  # on overflow, the retry sizes its buffers from this
@@ -353,22 +354,50 @@ def _query_kernel(bvh, orig, dirs, eps, hit_cap, out_idx, out_w, out_cnt, suppor
             out_cnt[r] = n_out if n_out <= out_cap else -1
 
 
-def _run_rays(bvh, o, w, eps, hit_cap, out_cap):
+def _run_rays(bvh, o, w, band, hit_cap, out_cap):
     n = o.shape[0]
     out_idx = np.empty((n, out_cap), np.int64)
     out_w = np.empty((n, out_cap))
     out_cnt = np.empty(n, np.int64)
     supported = np.empty(n, np.bool_)
     counters = np.empty((n, NUM_COUNTERS), np.int64)
-    _query_kernel(bvh, o, w, float(eps), int(hit_cap), out_idx, out_w, out_cnt, supported, counters)
+    _query_kernel(bvh, o, w, band, int(hit_cap), out_idx, out_w, out_cnt, supported, counters)
     return out_idx, out_w, out_cnt, supported, counters
 
 
+#: the modes of the pass-2 query: the disks alone (ilfr.md, faithful) or near the ray's scene hit (README, M6.7)
+QUERY_MODES = ("scene", "disks")
+#: half-width of the scene-guided band, relative to the hit distance (plus 10 eps)
+BAND_SLACK = 0.02
+
+
+def depth_band(t_hit: np.ndarray | None, eps: float, n: int | None = None, mode: str = "scene") -> np.ndarray:
+    """[R, 2] (t_min, t_max) of the disk hits a ray may use (README, Method M6.7).
+
+    ``mode="disks"`` or ``t_hit=None``: (eps, inf), the faithful query of the
+    disks alone. ``mode="scene"``: disks within
+    [t (1 - s) - 10 eps, t (1 + s) + 10 eps] of the ray's own scene hit at
+    distance ``t_hit`` [R] (s = :data:`BAND_SLACK`), so a ray takes the
+    radiance of the surface it hits, not of disks behind that surface (where
+    the surface has no disk) or of disks jutting out past a convex edge in
+    front of it.
+    """
+    if mode not in QUERY_MODES:
+        raise ValueError(f"query mode {mode!r}: expected one of {QUERY_MODES}")
+    if t_hit is None or mode == "disks":
+        m = n if t_hit is None else len(t_hit)
+        return np.tile(np.array([eps, np.inf]), (m, 1))
+    t = np.asarray(t_hit, np.float64)
+    return np.stack([np.maximum(eps, t * (1 - BAND_SLACK) - 10 * eps), t * (1 + BAND_SLACK) + 10 * eps], axis=1)
+
+
 def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int = HIT_CAP,
-                out_cap: int = OUT_CAP, batch: int = BATCH_RAYS) -> DiskQueryResult:
+                out_cap: int = OUT_CAP, batch: int = BATCH_RAYS, band: np.ndarray | None = None) -> DiskQueryResult:
     """ILFR pass-2 query (README, Method M6, steps 1-6) for rays origins [R, 3], unit directions [R, 3].
 
-    eps: the hit threshold t > eps (scene-scaled). Rays run in batches of
+    eps: the hit threshold t > eps (scene-scaled). ``band`` [R, 2]: per ray, only
+    disks with band[r, 0] < t < band[r, 1] count (:func:`depth_band`; default
+    (eps, inf), the faithful query). Rays run in batches of
     ``batch`` (bounded scratch memory); a ray whose hits exceed ``hit_cap`` or
     whose output exceeds ``out_cap`` is re-run with buffers sized from its
     counted hits, so the result never depends on the caps.
@@ -380,6 +409,7 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
     if len(w) and np.abs((w * w).sum(1) - 1.0).max() > 1e-6:
         raise ValueError("directions must be unit vectors (t and the depth z are distances)")
     n = o.shape[0]
+    band = depth_band(None, eps, n) if band is None else np.ascontiguousarray(band, np.float64)
     supported = np.zeros(n, bool)
     counters = np.zeros((n, NUM_COUNTERS), np.int32)
     counts = np.zeros(n, np.int64)
@@ -387,14 +417,14 @@ def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int =
     n_retried = 0
     for b0 in range(0, n, batch):
         b1 = min(n, b0 + batch)
-        idx, wt, cnt, sup, ctr = _run_rays(bvh, o[b0:b1], w[b0:b1], eps, hit_cap, out_cap)
+        idx, wt, cnt, sup, ctr = _run_rays(bvh, o[b0:b1], w[b0:b1], band[b0:b1], hit_cap, out_cap)
         retry_rows = np.flatnonzero(cnt < 0)
         retry = (np.empty((0, 1), np.int64), np.empty((0, 1)))
         if len(retry_rows):
             # every hit fits now, and the output is never longer than the hits
             cap = next_pow2(max(int(ctr[retry_rows, HITS].max()), hit_cap))
             r_idx, r_w, r_cnt, r_sup, r_ctr = _run_rays(bvh, o[b0:b1][retry_rows], w[b0:b1][retry_rows],
-                                                         eps, cap, cap)
+                                                         band[b0:b1][retry_rows], cap, cap)
             if (r_cnt < 0).any():
                 raise RuntimeError("disk query: a re-run ray overflowed buffers sized from its own hit count")
             cnt[retry_rows], sup[retry_rows], ctr[retry_rows] = r_cnt, r_sup, r_ctr

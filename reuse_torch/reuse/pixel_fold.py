@@ -59,15 +59,15 @@ def _grown(a, need):
 
 
 @njit(cache=True, error_model="numpy")
-def _query_into(bvh, ox, oy, oz, wx, wy, wz, eps, scratch, arcs, counters, r, disk, ray, w, n_e):
-    """Steps 1-6 for one ray r, its entries (disk, ray r, u) written from n_e on.
+def _query_into(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, arcs, counters, r, disk, ray, w, n_e):
+    """Steps 1-6 for one ray r (disk hits with tmin < t < tmax), its entries (disk, ray r, u) written from n_e on.
 
     The entry buffers must have room for as many entries as the hit buffer
     has hits. Returns (n_e after, n_hits), n_e = -1 if unsupported and
     n_hits > capacity if the hit buffer overflowed (nothing written).
     """
     hits, k_z, k_pos, sd, sback, sid = scratch
-    n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, eps, np.inf, hits)
+    n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)
     if n_hits > hits.slot.shape[0]:
         return -1, n_hits
     for q in range(NUM_COUNTERS):
@@ -140,12 +140,13 @@ def _fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, indirect, heuristic,
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def fold_kernel(bvh, orig, dirs, cast, rho, n, eps, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
+def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
                 indirect, heuristic, V, C, n_support, n_unsupported, n_hits):
     """Query and fold the rays of B pixels (ray i of block pixel j is row j * n + i).
 
     orig, dirs [B n, 3] float64: reconstruction rays (offset origins, unit
-    directions); cast [B n] bool: rays queried against the disks (the others,
+    directions); band [B n, 2]: the depth band of each ray's disk hits
+    (:func:`~.disk_query.depth_band`); cast [B n] bool: rays queried against the disks (the others,
     a camera ray that saw no lit surface or a ray that leaves the scene, are
     supported with L~ = 0); rho [B n, 3] c_{p,i}. fb_*: the block's fallback
     rows (ptr [B + 1], sample index, rho_o [., 3], pass-1 ray count [B]).
@@ -174,7 +175,8 @@ def fold_kernel(bvh, orig, dirs, cast, rho, n, eps, has_disks, psi, s2, fb_ptr, 
                     if n_e + cap > disk.shape[0]:
                         disk, ray, w = _grown(disk, n_e + cap), _grown(ray, n_e + cap), _grown(w, n_e + cap)
                     n_out, nh = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                            dirs[r, 2], eps, scratch, arcs, counters, r, disk, ray, w, n_e)
+                                            dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk, ray,
+                                            w, n_e)
                     if nh <= cap:
                         break
                     cap = _pow2_at_least(nh)  # re-run with room for every hit, as query_disks does
