@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
-from pydantic import ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 from ..film import Render
-from ..params import Count, NonNegative, Rate
+from ..params import Rate
 from ..progress import NO_PROGRESS, Progress, as_progress
-from ..samplers import Sampler, SamplerChoice, Stage1, requirements
+from ..samplers import Sampler, Stage1, requirements
 from ..scene.scene import Scene
 from ..tracer import Tracer
 from . import two_stage
@@ -32,31 +32,13 @@ from .adaptive import allocation_note, ray_moments
 from .base import Method, register_method
 
 
-class AafAdaptiveParams(AafFilterParams):
+class AafAdaptiveParams(AafFilterParams, two_stage.TwoStageParams):
     """Parameters of covariance-guided AAF (README, Method M8): the filter's, and the two stages'."""
 
-    model_config = ConfigDict(arbitrary_types_allowed=True)
-
-    sampler: SamplerChoice = Field(SamplerChoice.of("covariance"),
-                                   description="sampler: a name or {type: name, <parameters>}")
-    m1: Count = Field(1, description="M_1, stage-1 cached samples per pixel")
     mbar2: Rate = Field(0.5, description="Mbar_2, mean stage-2 cached samples per pixel (the budget is Mbar_2 x P)")
-    pool: bool = Field(True, description="pool the stage-1 samples into the final filter")
-    rounds: int = Field(1, ge=1, le=64, description="stage-2 rounds, rescoring between them (at most 64)")
-    cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
-    floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
-
-    @field_validator("sampler", mode="before")
-    @classmethod
-    def _sampler(cls, v):
-        return SamplerChoice.of(v)
 
     @model_validator(mode="after")
-    def _feasible(self):
-        if self.cap is not None and self.cap < self.floor:
-            raise ValueError(f"cap ({self.cap}) must be >= floor ({self.floor})")
-        if self.floor * self.rounds > self.mbar2:
-            raise ValueError(f"floor ({self.floor}) x rounds ({self.rounds}) exceeds mbar2 ({self.mbar2:g})")
+    def _every_pixel_sampled(self):
         if not self.pool and self.mbar2 < 1:
             raise ValueError(f"pool: false needs mbar2 >= 1 (got {self.mbar2:g}): every pixel needs a sample")
         return self

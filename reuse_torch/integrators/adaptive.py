@@ -18,19 +18,18 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 import torch
-from pydantic import ConfigDict, Field, field_validator, model_validator
+from pydantic import Field
 
 from ..errors import InputError
 from ..film import Render, image_layers, pixel_sum
-from ..params import Count, NonNegative, Parameters, Rate
+from ..params import Count, NonNegative
 from ..progress import NO_PROGRESS, Progress, as_progress
 from ..reuse.disks import Disks
 from ..reuse.samples import IndirectSamples
-from ..samplers import Sampler, SamplerChoice, Stage1, get_sampler, pixel_moments, requirements
+from ..samplers import Sampler, Stage1, get_sampler, pixel_moments, requirements
 from ..scene.scene import Scene
 from ..tracer import Tracer
 from . import two_stage
@@ -41,40 +40,12 @@ from .ilfr import (
 from .two_stage import Stage1Result
 
 
-class AdaptiveParams(Parameters):
+class AdaptiveParams(two_stage.TwoStageParams):
     """Parameters of two-stage adaptive ILFR (README, Method M5; the seed paper's section 3.4)."""
 
-    model_config = ConfigDict(arbitrary_types_allowed=True)
-
-    sampler: SamplerChoice = Field(SamplerChoice.of("covariance"),
-                                   description="sampler: a name or {type: name, <parameters>}")
-    m1: Count = Field(1, description="M_1, stage-1 indirect samples per pixel")
     n1: Count = Field(16, description="N_1, stage-1 reconstruction rays per pixel (for samplers that need H_p)")
-    mbar2: Rate = Field(7.0, description="Mbar_2, mean stage-2 samples per pixel (the budget is Mbar_2 x P)")
     n2: Count = Field(512, description="N_2, final reconstruction rays per pixel")
-    pool: bool = Field(True, description="pool the stage-1 samples into the final reconstruction")
-    rounds: int = Field(1, ge=1, le=64, description="stage-2 rounds, rescoring between them (at most 64)")
-    cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
-    floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
     recursive_passes: NonNegative = Field(0, description="recursive filtering passes before the final reconstruction")
-
-    @field_validator("sampler", mode="before")
-    @classmethod
-    def _sampler(cls, v):
-        return SamplerChoice.of(v)
-
-    @model_validator(mode="after")
-    def _feasible(self):
-        """The budget Mbar_2 P must fit between the floors and the caps of every round."""
-        if self.cap is not None and self.cap < self.floor:
-            raise ValueError(f"cap ({self.cap}) must be >= floor ({self.floor})")
-        if self.floor * self.rounds > self.mbar2:
-            raise ValueError(f"floor ({self.floor}) x rounds ({self.rounds}) exceeds mbar2 ({self.mbar2:g}): "
-                             "the budget cannot give every pixel its floor in every round")
-        if self.cap is not None and self.cap * self.rounds < self.mbar2:
-            raise ValueError(f"cap ({self.cap}) x rounds ({self.rounds}) is below mbar2 ({self.mbar2:g}): "
-                             "the budget does not fit under the caps")
-        return self
 
 
 #: Stage1 fields that need the stage-1 reconstruction pass (N_1 rays per pixel)

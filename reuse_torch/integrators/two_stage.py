@@ -23,14 +23,49 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Optional, Protocol
 
 import numpy as np
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from .. import rng
 from ..errors import InputError
+from ..params import Count, NonNegative, Parameters, Rate
 from ..progress import NO_PROGRESS, Progress
-from ..samplers import Sampler, Stage1, allocate, requirements
+from ..samplers import Sampler, SamplerChoice, Stage1, allocate, requirements
+
+
+class TwoStageParams(Parameters):
+    """The scheme's own parameters, shared by every method built on it (ILFR's ``adaptive``, ``aaf_adaptive``)."""
+
+    model_config = ConfigDict(arbitrary_types_allowed=True)
+
+    sampler: SamplerChoice = Field(SamplerChoice.of("covariance"),
+                                   description="sampler: a name or {type: name, <parameters>}")
+    m1: Count = Field(1, description="M_1, stage-1 cached (indirect) samples per pixel")
+    mbar2: Rate = Field(7.0, description="Mbar_2, mean stage-2 samples per pixel (the budget is Mbar_2 x P)")
+    pool: bool = Field(True, description="pool the stage-1 samples into the final image")
+    rounds: int = Field(1, ge=1, le=64, description="stage-2 rounds, rescoring between them (at most 64)")
+    cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
+    floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
+
+    @field_validator("sampler", mode="before")
+    @classmethod
+    def _sampler(cls, v):
+        return SamplerChoice.of(v)
+
+    @model_validator(mode="after")
+    def _feasible(self):
+        """The budget Mbar_2 P must fit between the floors and the caps of every round."""
+        if self.cap is not None and self.cap < self.floor:
+            raise ValueError(f"cap ({self.cap}) must be >= floor ({self.floor})")
+        if self.floor * self.rounds > self.mbar2:
+            raise ValueError(f"floor ({self.floor}) x rounds ({self.rounds}) exceeds mbar2 ({self.mbar2:g}): "
+                             "the budget cannot give every pixel its floor in every round")
+        if self.cap is not None and self.cap * self.rounds < self.mbar2:
+            raise ValueError(f"cap ({self.cap}) x rounds ({self.rounds}) is below mbar2 ({self.mbar2:g}): "
+                             "the budget does not fit under the caps")
+        return self
 
 
 class CachedSamples(Protocol):
