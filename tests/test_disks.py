@@ -140,3 +140,19 @@ def test_torch_input_and_determinism():
     ref = compute_radii(h, n, o, EPS)
     assert np.array_equal(compute_radii(h, n, o, EPS), ref)
     assert np.array_equal(compute_radii(*map(torch.from_numpy, (h, n, o)), EPS), ref)
+
+
+def test_disks_of_a_real_pass_1_carry_the_bruteforce_radii():
+    """Disks.build on ILFR's own pass-1 samples gives exactly the radii of README M6.2 (KNN, then shrink), nothing
+    scaled after: end-to-end tests are nearly blind to a radius factor under the scene-guided query (M6.7)."""
+    from reuse_torch.integrators.ilfr import sample_indirect
+    from reuse_torch.reuse.disks import Disks
+    from reuse_torch.scene import get_scene
+    from reuse_torch.tracer import Tracer
+
+    scene = get_scene("cornell_box", 16, 16)
+    tracer = Tracer(scene)
+    samples = sample_indirect(scene, tracer, np.full(256, 2), 5)
+    disks = Disks.build(samples, scene.epsilon)
+    slow = compute_radii_bruteforce(samples.centre, samples.normal, samples.origin, scene.epsilon)
+    np.testing.assert_allclose(disks.radii, slow, rtol=1e-13, atol=0)

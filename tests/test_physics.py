@@ -1,9 +1,10 @@
 """End-to-end physics of the reuse methods, tight enough to catch wrong reuse code (README, Method M12).
 
-Each test here was checked against deliberately broken copies of the reuse
-code (see ``results/README.md``, "Tests that catch wrong physics"): psi
-inflated by 5%, disk radii doubled after shrinking, K = 48 neighbours,
-unnormalised weights. The statistics are stated with the test.
+``scripts/check_mutants.py`` runs these tests (and the reuse unit tests)
+against deliberately broken copies of the reuse code: psi inflated by 5%,
+disk radii doubled after shrinking, K = 48 neighbours, untented weights;
+``results/README.md`` lists which test kills each. The statistics are stated
+with the test.
 """
 
 from __future__ import annotations
