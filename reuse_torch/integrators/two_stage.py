@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Optional, Protocol
+from typing import Any, ClassVar, Optional, Protocol
 
 import numpy as np
 from pydantic import ConfigDict, Field, field_validator, model_validator
@@ -48,6 +48,16 @@ class TwoStageParams(Parameters):
     rounds: int = Field(1, ge=1, le=64, description="stage-2 rounds, rescoring between them (at most 64)")
     cap: Optional[Count] = Field(None, description="most stage-2 samples a pixel may get, null: no cap")
     floor: NonNegative = Field(0, description="fewest stage-2 samples every pixel gets")
+
+    #: the order of tables, CSV columns and flags: each stage's sample count beside its rays per pixel
+    LEADING_FIELDS: ClassVar[tuple[str, ...]] = ("sampler", "m1", "n1", "mbar2", "n2")
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """The parameter names: :data:`LEADING_FIELDS` (those the method has) first, then declaration order."""
+        names = tuple(cls.model_fields)
+        lead = tuple(n for n in cls.LEADING_FIELDS if n in names)
+        return lead + tuple(n for n in names if n not in lead)
 
     @field_validator("sampler", mode="before")
     @classmethod
