@@ -63,9 +63,7 @@ def pixel_variance(images: np.ndarray) -> float:
 def variance_ratio(a: PointEvidence, b: PointEvidence, layer: str = "indirect") -> Estimate:
     """log(Var_b / Var_a) of per-pixel variance over seeds, jackknifed over the common seeds (paired)."""
     seeds = sorted(set(a.rows) & set(b.rows))
-    ia = a.images(layer)[[sorted(a.rows).index(s) for s in seeds]]
-    ib = b.images(layer)[[sorted(b.rows).index(s) for s in seeds]]
-    both = np.stack([ia, ib], axis=1)  # [S, 2, H, W, C]
+    both = np.stack([a.images(layer, seeds), b.images(layer, seeds)], axis=1)  # [S, 2, H, W, C]
     return jackknife(lambda x: math.log(pixel_variance(x[:, 1]) / pixel_variance(x[:, 0])), both)
 
 
@@ -88,8 +86,7 @@ def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
     if not all(p.has_images() for p in ev.points.values()):
         return [f"every sub-claim of Fig. 2 {NEEDS_IMAGES}"], "not resolved"
     seeds = sorted(set(a.rows) & set(b.rows) & set(c.rows))
-    pick = lambda p: p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]]  # noqa: E731
-    abc = np.stack([pick(a), pick(b), pick(c)], axis=1)
+    abc = np.stack([p.images("indirect", seeds) for p in (a, b, c)], axis=1)
     sum_ratio = jackknife(lambda x: math.log((pixel_variance(x[:, 1]) + pixel_variance(x[:, 2])) / pixel_variance(x[:, 0])), abc)
     lines = [f"(Var(b) + Var(c)) / Var(a) = {math.exp(sum_ratio.value):.3f} (log {sum_ratio.text()}; "
              f"claim: 1 within ±25%)"]
@@ -101,7 +98,7 @@ def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
             lines.append(f"M_p = {mp}: {len(ns)} values of N, the split needs >= 3 (see configs/fig2_variance_split.yaml)")
             verdicts.append("not resolved")
             continue
-        stack = np.stack([p.images("indirect")[[sorted(p.rows).index(s) for s in seeds]] for p in pts], axis=1)
+        stack = np.stack([p.images("indirect", seeds) for p in pts], axis=1)
 
         def log_v_over_c(x, n_at=n_at, ns=ns):
             coef_v, coef_c = fit_inverse_n(ns, [pixel_variance(x[:, i]) for i in range(len(ns))])
@@ -214,8 +211,7 @@ def fig6(ev):
     elif ref is not None and "indirect" in ref:
         rvar = ref.get("indirect_variance")
         seeds = sorted(set(plain.rows) & set(rf.rows))
-        both = np.stack([plain.images("indirect")[[sorted(plain.rows).index(s) for s in seeds]],
-                         rf.images("indirect")[[sorted(rf.rows).index(s) for s in seeds]]], axis=1)
+        both = np.stack([plain.images("indirect", seeds), rf.images("indirect", seeds)], axis=1)
         e = jackknife(lambda x: bias_variance(x[:, 1], ref["indirect"], rvar)[0] - bias_variance(x[:, 0], ref["indirect"], rvar)[0], both)
         bp, vp = bias_variance(both[:, 0], ref["indirect"], rvar)
         br, vr = bias_variance(both[:, 1], ref["indirect"], rvar)

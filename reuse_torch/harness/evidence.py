@@ -38,8 +38,11 @@ class PointEvidence:
         """{seed: value} of a results.csv column (rows without a value left out)."""
         return {s: float(r[name]) for s, r in self.rows.items() if r.get(name) not in (None, "")}
 
-    def images(self, layer: str) -> np.ndarray:
-        """[S, H, W, C] float64 per-seed ``layer`` images, seeds in increasing order."""
+    def images(self, layer: str, seeds=None) -> np.ndarray:
+        """[S, H, W, C] float64 per-seed ``layer`` images, seeds in increasing order (or those of ``seeds``)."""
+        if seeds is not None:
+            order = sorted(self.rows)
+            return self.images(layer)[[order.index(s) for s in seeds]]
         if layer not in self._images:
             from ..io import read_exr
 
