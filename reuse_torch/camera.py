@@ -129,13 +129,8 @@ class Camera:
         pixel: [R] int64 linear pixel index (y * width + x); jitter: [R, 2] in [0, 1).
         Returns origins [R, 3] and unit directions [R, 3], float64 (:func:`ray_direction`).
         """
-        pix = np.ascontiguousarray(pixel.numpy(), dtype=np.int64)
-        d = np.empty((len(pix), 3))
-        _ray_directions(pix, np.ascontiguousarray(jitter.numpy(), dtype=np.float64), *self.ray_constants(), d)
-        o = np.empty((len(pix), 3))
-        o[:] = np.asarray(self.origin, np.float64)  # numpy, not torch: no torch threads per batch of rays
+        o, d = self.rays_numpy(pixel.numpy(), jitter.numpy())  # numpy, not torch: no torch threads per batch
         return torch.from_numpy(o), torch.from_numpy(d)
-
 
     def rays_numpy(self, pixel: np.ndarray, jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`generate_rays` on numpy arrays: pixel [R] int64, jitter [R, 2]; origins and directions [R, 3].
