@@ -14,7 +14,10 @@ the textbook formulas:
 - ray origins offset off the surface by Waechter and Binder's method
   ("A fast and robust method for avoiding self-intersection", Ray Tracing
   Gems ch. 6): int_scale ULPs (of float32, Embree's precision) along the
-  normal, or float_scale scene units near the origin.
+  normal, or float_scale times the hit triangle's own magnitude (its largest
+  |vertex coordinate|) near the origin. The bound is per hit, never the
+  scene's: a huge or far-away object changes no other object's offsets, and
+  scaling a scene by s scales every offset by s (README, Method M0).
 """
 
 from __future__ import annotations
@@ -43,7 +46,10 @@ def offset_coord(p: float, n: float, scale: float) -> float:
 
     Moving by INT_SCALE * n float32 ULPs of p equals the integer-reinterpret
     trick of the paper; within ORIGIN * scale of 0, where ULPs vanish, move by
-    FLOAT_SCALE * scale * n instead (scale-aware: ``scale`` is the scene size).
+    FLOAT_SCALE * scale * n instead. ``scale`` is the magnitude of the hit
+    triangle (:meth:`reuse_torch.scene.scene.Scene.face_scale`): Embree's
+    float32 test works on the vertices relative to the ray origin, so its
+    rounding error near the origin is a fraction of that magnitude.
     """
     a = abs(p)
     if a < ORIGIN * scale:
@@ -54,10 +60,10 @@ def offset_coord(p: float, n: float, scale: float) -> float:
 
 @numba.njit(cache=True, parallel=True)
 def offset_points(p, n, scale, out):
-    """out[r] = p[r] offset along n[r] (see :func:`offset_coord`); p, n, out: [R, 3] float64."""
+    """out[r] = p[r] offset along n[r] (see :func:`offset_coord`); p, n, out: [R, 3] float64; scale: [R]."""
     for r in numba.prange(p.shape[0]):
         for c in range(3):
-            out[r, c] = offset_coord(p[r, c], n[r, c], scale)
+            out[r, c] = offset_coord(p[r, c], n[r, c], scale[r])
 
 
 @numba.njit(cache=True, inline="always")
@@ -102,7 +108,7 @@ def emission_weight(dn: float, two_sided: bool, pdf_area: float, t_in: float, pd
 
 @numba.njit(cache=True, inline="always")
 def sample_light(u0, u1, u2, px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_normal, em_two_sided, em_pdf_area,
-                 scale, estimator):
+                 em_scale, scale, estimator):
     """Next-event estimation at the point p with shading normal n (README, Method M10.1-M10.3).
 
     Picks an emitter triangle by power (u0), a uniform point y on it (u1, u2).
@@ -135,9 +141,9 @@ def sample_light(u0, u1, u2, px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_nor
     # shadow segment between the two offset points
     ls = 1.0 if cos_y_s > 0.0 else -1.0
     ox, oy, oz = offset_coord(px, nx, scale), offset_coord(py, ny, scale), offset_coord(pz, nz, scale)
-    ex = offset_coord(yx, ls * em_normal[e, 0], scale)
-    ey = offset_coord(yy, ls * em_normal[e, 1], scale)
-    ez = offset_coord(yz, ls * em_normal[e, 2], scale)
+    ex = offset_coord(yx, ls * em_normal[e, 0], em_scale[e])
+    ey = offset_coord(yy, ls * em_normal[e, 1], em_scale[e])
+    ez = offset_coord(yz, ls * em_normal[e, 2], em_scale[e])
     sx, sy, sz = ex - ox, ey - oy, ez - oz
     slen = math.sqrt(sx * sx + sy * sy + sz * sz)
     if not slen > 0.0:
@@ -185,9 +191,9 @@ class VertexShading(NamedTuple):
 @numba.njit(cache=True, parallel=True)
 def shade_vertices(
     pos, face_n, d_in, prim, t_in, pdf_prev, beta, u,
-    albedo, emission, two_sided, pdf_area_face,
-    em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area,
-    scale, estimator, do_nee, do_extend, rr,
+    albedo, emission, two_sided, pdf_area_face, face_scale,
+    em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
+    estimator, do_nee, do_extend, rr,
     emit_out, nee_o, nee_d, nee_tmax, nee_val, next_o, next_d, next_beta, next_pdf, alive,
 ):
     """The per-vertex functions above over L vertices at once, for wavefront callers (ILFR pass 2).
@@ -214,7 +220,7 @@ def shade_vertices(
         if do_nee:
             e, k, ox, oy, oz, sx, sy, sz, slen = sample_light(
                 u[r, 0], u[r, 1], u[r, 2], pos[r, 0], pos[r, 1], pos[r, 2], nx, ny, nz, em_cdf, em_vertices,
-                em_normal, em_two_sided, em_pdf_area, scale, estimator)
+                em_normal, em_two_sided, em_pdf_area, em_scale, face_scale[f], estimator)
             if k > 0.0:
                 for c in range(3):
                     nee_val[r, c] = beta[r, c] * albedo[f, c] * em_emission[e, c] * k
@@ -231,7 +237,7 @@ def shade_vertices(
             if survive:
                 alive[r] = True
                 next_d[r, 0], next_d[r, 1], next_d[r, 2] = wx, wy, wz
-                next_o[r, 0] = offset_coord(pos[r, 0], nx, scale)
-                next_o[r, 1] = offset_coord(pos[r, 1], ny, scale)
-                next_o[r, 2] = offset_coord(pos[r, 2], nz, scale)
+                next_o[r, 0] = offset_coord(pos[r, 0], nx, face_scale[f])
+                next_o[r, 1] = offset_coord(pos[r, 1], ny, face_scale[f])
+                next_o[r, 2] = offset_coord(pos[r, 2], nz, face_scale[f])
                 next_pdf[r] = max(cos_theta, 0.0) * INV_PI

@@ -103,8 +103,6 @@ class Tracer:
         self._mesh = TriangleMesh(self._embree, np.ascontiguousarray(scene.vertices, dtype=np.float32))
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._normals_np = np.ascontiguousarray(scene.normals().numpy())
-        lo, hi = scene.bounds
-        self.scale = float(max(np.abs(lo).max(), np.abs(hi).max(), scene.diagonal, 1e-30))
         self._rtc: RtcScene | None = None
 
     @property
@@ -155,13 +153,16 @@ class Tracer:
         self._map(trace, len(o))
         return torch.from_numpy(out)
 
-    def offset_origin(self, p: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
-        """Points p [R, 3] moved off their surface along n [R, 3] (the side rays leave to).
+    def offset_origin(self, p: torch.Tensor, n: torch.Tensor, prim: torch.Tensor) -> torch.Tensor:
+        """Points p [R, 3] on triangles prim [R] moved off their surface along n [R, 3] (the side rays leave to).
 
-        Waechter-Binder offsets, scale-aware (:func:`reuse_torch.shading.offset_coord`).
+        Waechter-Binder offsets scaled by each hit triangle's own magnitude
+        (:func:`reuse_torch.shading.offset_coord`).
         """
         out = np.empty(tuple(p.shape))
-        offset_points(np.ascontiguousarray(p.numpy(), dtype=np.float64), np.ascontiguousarray(n.numpy(), dtype=np.float64), self.scale, out)
+        scale = self.scene.face_scale().numpy()[np.asarray(prim, dtype=np.int64)]
+        offset_points(np.ascontiguousarray(p.numpy(), dtype=np.float64),
+                      np.ascontiguousarray(n.numpy(), dtype=np.float64), np.ascontiguousarray(scale), out)
         return torch.from_numpy(out)
 
     def close(self) -> None:

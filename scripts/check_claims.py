@@ -33,8 +33,10 @@ PAPER = {
     "fig2_variance_split": "Var(a) ~ Var(b) + Var(c); (b) dominated by the variance term, (c) by the covariance term",
     "fig3_uniform_vs_adaptive": "adaptive (M = 4 equivalent) variance below uniform M = 4 and M = 5 (equal time); "
                                 "H_p map resembles the variance map",
+    "fig3_paper_regime": "as Fig. 3, at the paper's N / (P M_p) (512x512, N = 512)",
     "fig4_m1_sweep": "time grows with M_1; variance not monotone in M_1, differences small; M_1 = 1 chosen",
     "fig5_samplers": "RMSE: covariance < geometric < contrast < entropy < SURE = uniform",
+    "fig5_paper_regime": "as Fig. 5, at the paper's N / (P M_p) (512x512, N = 512)",
     "fig6_recursive": "adaptive alone lowest RMSE; recursive filtering lowers variance but adds bias",
     "fig7_aaf": "RMSE adaptive 0.0391 vs uniform M_p = 1 / 1.5 / 2.8: 0.0398 / 0.0397 / 0.0396 (at M_p = 2.8's time)",
     "fig8_photon": "ILFR adaptive removes the corner artifacts of photon reuse at 512 gather rays, comparable time "
@@ -123,7 +125,7 @@ def fig2(ev: ExperimentEvidence) -> tuple[list[str], str]:
 
 
 #: experiments with sub-claims read from the per-seed images (runs/*.exr, not committed)
-IMAGE_CLAIMS = {"fig2_variance_split", "fig3_uniform_vs_adaptive", "fig6_recursive", "fig7_aaf"}
+IMAGE_CLAIMS = {"fig2_variance_split", "fig3_uniform_vs_adaptive", "fig3_paper_regime", "fig6_recursive", "fig7_aaf"}
 NEEDS_IMAGES = "needs the per-seed images runs/*.exr (not committed): run the experiment here"
 
 
@@ -300,8 +302,10 @@ def fig8(ev):
 CLAIMS = {
     "fig2_variance_split": ("Fig. 2: Var(a) ~ Var(b) + Var(c); (b) variance-term, (c) covariance-term dominated", fig2),
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
+    "fig3_paper_regime": ("Fig. 3 at the paper's rays per disk per pixel (N = 32 at 128x128)", fig3),
     "fig4_m1_sweep": ("Fig. 4: time grows with M_1; error differs little", fig4),
     "fig5_samplers": ("Fig. 5: covariance sampler lowest error at equal budget", fig5),
+    "fig5_paper_regime": ("Fig. 5 at the paper's rays per disk per pixel (N = 32 at 128x128)", fig5),
     "fig6_recursive": ("Fig. 6: adaptive alone lowest error; recursive filtering smooths but adds bias", fig6),
     "fig7_aaf": ("Fig. 7: covariance-guided AAF below uniform AAF (M_p = 1, 1.5, 2.8)", fig7),
     "fig8_photon": ("Fig. 8: adaptive ILFR (M = 4) below photon mapping + final gathering (1, 2 photons per pixel) "
@@ -322,11 +326,14 @@ def main() -> int:
     ap.add_argument("--root", default="results")
     ap.add_argument("--suffix", default="_quick")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--only", nargs="*", default=None, help="experiment names to check (default: all)")
     args = ap.parse_args()
     lines = ["| experiment | claim | paper | measured (paired over seeds: estimate ± se, z) | verdict |",
              "|---|---|---|---|---|"]
     missing = []
     for name, (claim, _) in CLAIMS.items():
+        if args.only is not None and name not in args.only:
+            continue
         exp_dir = Path(args.root) / f"{name}{args.suffix}"
         runs = list((exp_dir / "runs").glob("*.exr")) if (exp_dir / "runs").is_dir() else []
         if not (exp_dir / "results.csv").exists():

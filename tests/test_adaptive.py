@@ -34,7 +34,8 @@ def proximity(scene, tracer, rays: int = 64, radius: float = 0.1) -> np.ndarray:
     u = torch.from_numpy(rs.uniform(size=(cam.num_pixels * rays, 2)))
     nn = n.repeat_interleave(rays, 0)
     w = cosine_hemisphere(u, nn)
-    h2 = tracer.intersect(tracer.offset_origin(h.position.repeat_interleave(rays, 0), nn), w)
+    o = tracer.offset_origin(h.position.repeat_interleave(rays, 0), nn, h.prim.repeat_interleave(rays, 0))
+    h2 = tracer.intersect(o, w)
     near = (h2.t < radius * scene.diagonal).reshape(-1, rays).to(torch.float64).mean(1)
     return torch.where(h.mask, near, 0.0).numpy()
 

@@ -482,6 +482,13 @@ def test_baseline_scores_have_real_spread_on_a_real_stage1(boxes_stage1, name):
 
 
 def test_contrast_over_indirect_samples_saturates(boxes_stage1):
-    """Why ``over: means`` is the default: per-sample indirect contrast is 1/0.3 almost everywhere."""
-    s = get_sampler({"type": "contrast", "over": "samples"})(boxes_stage1)[boxes_stage1.mask]
-    assert np.mean(np.isclose(s, 1 / 0.3)) > 0.9
+    """Why ``over: means`` is the default: per-sample indirect contrast saturates near 1/0.3 in every pixel.
+
+    Almost every 3x3 window of indirect-only sample values holds a zero, so
+    the Michelson contrast is ~1 per channel: the score is uniform in disguise
+    (coefficient of variation ~0.003), where the pixel means spread (~0.3)."""
+    samples = get_sampler({"type": "contrast", "over": "samples"})(boxes_stage1)
+    means = get_sampler({"type": "contrast", "over": "means"})(boxes_stage1)
+    assert np.median(samples[boxes_stage1.mask]) == pytest.approx(1 / 0.3, rel=0.02)
+    assert coefficient_of_variation(samples, boxes_stage1.mask) < 0.01
+    assert coefficient_of_variation(means, boxes_stage1.mask) > 0.1

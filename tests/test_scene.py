@@ -365,7 +365,7 @@ BAD_CASES = {
         "meshes[0].vertices",
         "beyond the limit of +-1e+10",
     ),
-    "scene too small": (_moved_meshes(1e-8), "meshes", "below the minimum of 1e-06"),
+    "scene too small": (_moved_meshes(1e-8), "meshes", "below the minimum of 1e-07"),
     "scene far from the origin": (_moved_meshes(1.0, 1e5), "meshes", "move the scene to the origin"),
     "all triangles degenerate": (
         _mesh_file("flat.obj", lambda p: write_obj_text(p, [[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 0, 0]], [[0, 1, 2], [0, 1, 3]])),

@@ -71,10 +71,11 @@ def test_offset_rays_do_not_self_intersect(scale):
     m = h.mask
     n = torch.where(((h.normal * d).sum(1) < 0)[:, None], h.normal, -h.normal)[m]
     wi = cosine_hemisphere(torch.from_numpy(rs.uniform(size=(int(m.sum()), 2))), n)
-    h2 = tracer.intersect(tracer.offset_origin(h.position[m], n), wi)
+    h2 = tracer.intersect(tracer.offset_origin(h.position[m], n, h.prim[m]), wi)
     assert (h2.prim == h.prim[m]).sum().item() == 0
     # shadow rays toward the far side of the own plane are blocked, along the normal they are not
-    assert not tracer.occluded(tracer.offset_origin(h.position[m], n), n, torch.full((len(n),), 1e-6 * scale)).any()
+    o = tracer.offset_origin(h.position[m], n, h.prim[m])
+    assert not tracer.occluded(o, n, torch.full((len(n),), 1e-6 * scale)).any()
 
 
 def test_threads_and_batches_give_identical_hits():

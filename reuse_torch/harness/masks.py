@@ -5,7 +5,7 @@ photon mapping's reuse leaves its artifacts (seed paper Sect. 4.6): a pixel
 is in it when its pass-1 z_min, the shortest of 16 pass-1 segments
 |h - o| (ILFR's pass-1 rays of seed 0: tag ``PASS_INDIRECT``, counter
 p 2^24 + j, the same random numbers as ``ilfr`` at M_p = 16), is below
-``CONTACT_FRACTION`` of the scene diagonal. It depends on the scene and
+``CONTACT_FRACTION`` of the scene's length scale (its non-black bounding-box diagonal). It depends on the scene and
 the resolution only, and is computed once with the reference.
 
 Masked metrics are named ``<metric>[_indirect]_contact`` (``rmse_contact``,
@@ -44,10 +44,10 @@ def contact_mask(scene, tracer, fraction: float = CONTACT_FRACTION, rays: int = 
     o, d = cam.generate_rays(pix, rng.uniform(key, sid, 0, 2))
     prim = tracer.intersect(o, d)
     x, n, rho = _surface_frame(scene, prim, d)
-    sec = tracer.intersect(tracer.offset_origin(x, n), cosine_hemisphere(rng.uniform(key, sid, 2, 2), n))
+    sec = tracer.intersect(tracer.offset_origin(x, n, prim.prim), cosine_hemisphere(rng.uniform(key, sid, 2, 2), n))
     seg = torch.where(prim.mask & (rho.amax(1) > 0) & sec.mask, sec.t, torch.inf)
     z_min = seg.reshape(P, rays).amin(1)
-    return (z_min < fraction * scene.diagonal).reshape(cam.height, cam.width).numpy()
+    return (z_min < fraction * scene.length_scale).reshape(cam.height, cam.width).numpy()
 
 
 def is_masked(name: str) -> bool:

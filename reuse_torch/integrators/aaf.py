@@ -65,7 +65,8 @@ class AafFilterParams(Parameters):
     radius: int = Field(5, ge=0, le=R_MAX, description="fixed window radius in pixels (mode fixed, and the "
                                                        "H_Omega window)")
     paths: Optional[Count] = Field(None, description="paths per cached sample, null: Mehta's S_c = ceil(sqrt(n_c))^2")
-    z_floor: float = Field(0.05, gt=0.0, le=1.0, description="z_min floor, as a fraction of the scene diagonal")
+    z_floor: float = Field(0.05, gt=0.0, le=1.0,
+                           description="z_min floor, as a fraction of the scene's length scale (README, Method M0)")
     rr_depth: Count = Field(5, description="first vertex of Russian roulette in the indirect paths")
     direct_spp: Count = Field(16, description="camera rays per pixel for the direct light (NEE + MIS, unfiltered)")
 
@@ -89,13 +90,14 @@ class AafParams(AafFilterParams):
 # --------------------------------------------------------------------------- pass 1
 @dataclass
 class GBuffer:
-    """Pass-1 per-pixel data (numpy [P, ...]): hit (needs indirect light), position, normal (facing the
+    """Pass-1 per-pixel data (numpy [P, ...]): hit (needs indirect light), position, face, normal (facing the
     camera), albedo, distance t, direct light D (emitted + once scattered), z_min, z_max, footprint d."""
 
     width: int
     height: int
     hit: np.ndarray
     position: np.ndarray
+    face: np.ndarray  # [P] int64 triangle of the hit, -1: none
     normal: np.ndarray
     albedo: np.ndarray
     distance: np.ndarray
@@ -135,13 +137,14 @@ def gbuffer(scene: Scene, tracer: Tracer, seed: int, z_floor: float = 0.05, dire
     n = torch.where(((prim.normal * d).sum(1) < 0)[:, None], prim.normal, -prim.normal)
     rho = torch.where(prim.mask[:, None], scene.albedo()[prim.prim.clamp_min(0)], 0.0)
     hit = prim.mask & (rho.amax(1) > 0)
-    zmin, zmax = probe_distances(scene, tracer, prim.position, n, hit, seed, z_floor)
+    zmin, zmax = probe_distances(scene, tracer, prim.position, n, prim.prim, hit, seed, z_floor)
     t = torch.where(prim.mask, prim.t, 0.0)
-    return GBuffer(cam.width, cam.height, hit.numpy(), prim.position.numpy(), n.numpy(), rho.numpy(), t.numpy(),
-                   light.numpy(), zmin, zmax, cam.pixel_footprint(t).numpy(), bad)
+    return GBuffer(cam.width, cam.height, hit.numpy(), prim.position.numpy(), prim.prim.numpy(), n.numpy(),
+                   rho.numpy(), t.numpy(), light.numpy(), zmin, zmax, cam.pixel_footprint(t).numpy(), bad)
 
 
-def probe_distances(scene: Scene, tracer: Tracer, x: torch.Tensor, n: torch.Tensor, hit: torch.Tensor, seed: int,
+def probe_distances(scene: Scene, tracer: Tracer, x: torch.Tensor, n: torch.Tensor, face: torch.Tensor,
+                    hit: torch.Tensor, seed: int,
                     z_floor: float) -> tuple[np.ndarray, np.ndarray]:
     """(z_min, z_max) [P] from 4 x 4 stratified cosine rays (polar number scaled by 0.95); 0 where no hit."""
     P = len(hit)
@@ -151,14 +154,14 @@ def probe_distances(scene: Scene, tracer: Tracer, x: torch.Tensor, n: torch.Tens
     u = rng.uniform(rng.stream_key(seed, rng.PASS_AAF, 2), src * (k * k) + j, 0, 2)
     u = torch.stack([(j % k + u[:, 0]) / k * PROBE_POLAR_SCALE, (j // k + u[:, 1]) / k], 1)
     w = cosine_hemisphere(u, n[src])
-    probe = tracer.intersect(tracer.offset_origin(x[src], n[src]), w)
+    probe = tracer.intersect(tracer.offset_origin(x[src], n[src], face[src]), w)
     t = probe.t.numpy()
     m = probe.mask.numpy()
     s = src.numpy()
     zmin, zmax = np.full(P, np.inf), np.zeros(P)
     np.minimum.at(zmin, s[m], t[m])
     np.maximum.at(zmax, s[m], t[m])
-    diag = scene.diagonal
+    diag = scene.length_scale
     h = hit.numpy()
     none = h & ~np.isfinite(zmin)
     zmin = np.where(none, diag, np.maximum(zmin, z_floor * diag))
@@ -280,7 +283,7 @@ def _sample_block(scene, tracer, gb, pixel, j, S, key, rr_depth) -> tuple[np.nda
     u = torch.stack([((st % torch.from_numpy(k)) + u[:, 0]) / kt, ((st // torch.from_numpy(k)) + u[:, 1]) / kt], 1)
     n = torch.from_numpy(gb.normal[pix])
     d = cosine_hemisphere(u, n)
-    o = tracer.offset_origin(torch.from_numpy(gb.position[pix]), n)
+    o = tracer.offset_origin(torch.from_numpy(gb.position[pix]), n, gb.face[pix])
     L = path_radiance(scene, tracer, o, d, key, cid, dim0=2, rr_depth=rr_depth)
     v = L.direct + L.indirect
     ok, bad = zero_nonfinite(v)

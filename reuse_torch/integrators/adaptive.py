@@ -129,7 +129,7 @@ def second_hit_distances(scene: Scene, s: IndirectSamples, P: int, floor_fractio
     np.maximum.at(zmax, s.pixel, dist)
     t, _, _ = pixel_moments(s.pixel, s.cam_dist, P)
     has = np.isfinite(zmin)
-    zmin = np.where(has, np.maximum(zmin, floor_fraction * scene.diagonal), 0.0)
+    zmin = np.where(has, np.maximum(zmin, floor_fraction * scene.length_scale), 0.0)
     footprint = scene.camera.pixel_footprint(torch.from_numpy(t)).numpy()
     return {"z_min": zmin, "z_max": zmax, "footprint": footprint}
 

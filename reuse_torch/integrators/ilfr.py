@@ -82,6 +82,7 @@ def sample_indirect(
     psi_variance: bool = False,
     progress: Progress = NO_PROGRESS,
     samples_per_chunk: int = 1 << 17,
+    drop_black: bool = True,
 ) -> IndirectSamples:
     """Pass 1: ``counts[p]`` indirect light samples from pixel p (README, Method M6, pass 1).
 
@@ -91,6 +92,13 @@ def sample_indirect(
     is traced to estimate Var[psi_k] = (a - b)^2 / 2; psi_k stays a, so the
     image does not depend on whether the variance was asked for (the second
     sub-path costs time, not quality).
+
+    With ``drop_black`` a secondary ray that ends on a black surface (albedo
+    0: psi = 0 exactly) makes no sample, as an escaped ray makes none; the
+    scene-guided query supports rays onto black surfaces with L~ = 0, so such
+    samples would only shrink other disks. Far black geometry then changes
+    nothing (README, Method M0). The faithful disk query needs them to occlude
+    (``drop_black=False``).
     """
     counts = np.asarray(counts, np.int64)
     P = scene.camera.num_pixels
@@ -114,10 +122,11 @@ def sample_indirect(
         idx = torch.nonzero(ok).flatten()
         x, n, rho_o, pix, sid, t_cam = x[idx], n[idx], rho_o[idx], pix[idx], sid[idx], prim.t[idx]
         d2 = cosine_hemisphere(rng.uniform(key, sid, 2, 2), n)
-        o2 = tracer.offset_origin(x, n)
+        o2 = tracer.offset_origin(x, n, prim.prim[idx])
         sec = tracer.intersect(o2, d2)
-        escaped += int((~sec.mask).sum())
-        keep = torch.nonzero(sec.mask).flatten()
+        stays = sec.mask & (scene.albedo()[sec.prim.clamp_min(0)].amax(1) > 0) if drop_black else sec.mask
+        escaped += int((~stays).sum())
+        keep = torch.nonzero(stays).flatten()
         sec, o2, d2, x, n, rho_o, pix, sid, t_cam = (sec.select(keep), o2[keep], d2[keep], x[keep], n[keep],
                                                       rho_o[keep], pix[keep], sid[keep], t_cam[keep])
         h, n_h, rho_h = _surface_frame(scene, sec, d2)
@@ -259,6 +268,7 @@ class Ilfr(Method):
                       ("reconstruction", P * p.n))
         progress.stage("pass 1")
         samples = sample_indirect(scene, tracer, counts, seed, rr_depth=p.rr_depth, psi_variance=p.variance_maps,
+                                  drop_black=p.query == "scene",
                                   progress=progress)
         t1 = time.perf_counter()
         progress.stage("radii")

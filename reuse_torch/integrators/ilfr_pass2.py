@@ -206,7 +206,7 @@ def _shade(scene: Scene, tracer: Tracer, pos, face_n, d_in, prim, t_in, pdf_prev
     """:func:`reuse_torch.shading.shade_vertices` on L vertices (MIS, no roulette): the :class:`VertexShading`
     (the face and emitter tables of the path kernel, without its vertex and normal arrays)."""
     v = shading.VertexShading.empty(len(pos))
-    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene)[2:], tracer.scale,
+    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene)[2:],
                            shading.MIS, nee, extend, False, *v)
     return v
 

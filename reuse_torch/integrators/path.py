@@ -90,7 +90,7 @@ def path_radiance(
     segments = MAX_BOUNCES + 1 if max_depth < 0 else max_depth
     trace_paths(tracer.rtc.handle, _f64(origins), _f64(directions), np.uint64(key),
                 np.ascontiguousarray(sample_index.numpy(), dtype=np.int64), int(dim0), *first, first_hits is not None,
-                *_shading_tables(scene), float(tracer.scale), code, int(segments), int(rr_depth), out)
+                *_shading_tables(scene), code, int(segments), int(rr_depth), out)
     return PathRadiance(*(torch.from_numpy(a) for a in out))
 
 
@@ -134,8 +134,9 @@ def _shading_tables(scene: Scene) -> tuple:
     def build():
         em = scene.emitters()
         arrays = (torch.from_numpy(scene.vertices), scene.normals(), scene.albedo(), scene.emission(), scene.two_sided(),
-                  em.pdf_area_per_face,
-                  em.cdf, em.vertices, em.normal, em.emission, em.two_sided, em.pdf_area)
+                  em.pdf_area_per_face, scene.face_scale(),
+                  em.cdf, em.vertices, em.normal, em.emission, em.two_sided, em.pdf_area,
+                  em.vertices.abs().amax(dim=(1, 2)))
         return tuple(np.ascontiguousarray(a.numpy()) for a in arrays)
     return scene._cached("shading_tables", build)
 

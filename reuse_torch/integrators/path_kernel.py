@@ -38,9 +38,9 @@ def _hit_point(vertices, f, b1, b2, c):
 
 @numba.njit(cache=True)
 def _trace_path(r, scene, f32, w32, addr, o, d, base, dim0, first_prim, first_pos, first_t, use_first,
-                vertices, normals, albedo, emission, two_sided, pdf_area_face,
-                em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area,
-                scale, estimator, segments, rr_depth, out):
+                vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
+                em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
+                estimator, segments, rr_depth, out):
     """Trace path r from its camera (or given) ray; adds its emitted / direct / indirect radiance to out[:, r]."""
     if use_first:
         f, t = first_prim[r], first_t[r]
@@ -78,7 +78,8 @@ def _trace_path(r, scene, f32, w32, addr, o, d, base, dim0, first_prim, first_po
         if do_more and estimator != BSDF_ONLY:
             e, kl, ox, oy, oz, sx, sy, sz, slen = sample_light(
                 rng.uniform_at(base, dim), rng.uniform_at(base, dim + 1), rng.uniform_at(base, dim + 2),
-                px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_normal, em_two_sided, em_pdf_area, scale, estimator)
+                px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_normal, em_two_sided, em_pdf_area, em_scale,
+                face_scale[f], estimator)
             if slen > 0.0 and not rtcore.occluded1(scene, f32, w32, addr, ox, oy, oz, sx, sy, sz, slen):
                 k = 1 if depth == 0 else 2
                 out[k, r, 0] += beta0 * albedo[f, 0] * em_emission[e, 0] * kl
@@ -93,7 +94,8 @@ def _trace_path(r, scene, f32, w32, addr, o, d, base, dim0, first_prim, first_po
                                                 rng.uniform_at(base, dim + 5), depth + 1 >= rr_depth)
         if not survive:
             break
-        ox, oy, oz = offset_coord(px, nx, scale), offset_coord(py, ny, scale), offset_coord(pz, nz, scale)
+        fs = face_scale[f]
+        ox, oy, oz = offset_coord(px, nx, fs), offset_coord(py, ny, fs), offset_coord(pz, nz, fs)
         f, t, b1, b2 = rtcore.intersect1(scene, f32, w32, addr, ox, oy, oz, wx, wy, wz)
         if f < 0:
             break
@@ -104,9 +106,9 @@ def _trace_path(r, scene, f32, w32, addr, o, d, base, dim0, first_prim, first_po
 
 @numba.njit(cache=True, parallel=True)
 def trace_paths(scene, o, d, key, sample, dim0, first_prim, first_pos, first_t, use_first,
-                vertices, normals, albedo, emission, two_sided, pdf_area_face,
-                em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area,
-                scale, estimator, segments, rr_depth, out):
+                vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
+                em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
+                estimator, segments, rr_depth, out):
     """Radiance of R paths into out [3, R, 3] float64 (emitted, direct, indirect; zeroed here).
 
     scene: the RTCScene handle (:class:`reuse_torch.rtcore.RtcScene`); o, d:
@@ -127,5 +129,5 @@ def trace_paths(scene, o, d, key, sample, dim0, first_prim, first_pos, first_t, 
                     out[k, r, c] = 0.0
             _trace_path(r, scene, f32, w32, addr, o, d, rng.stream_base(np.uint64(key), sample[r]), dim0,
                         first_prim, first_pos, first_t, use_first, vertices, normals, albedo, emission, two_sided,
-                        pdf_area_face, em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area,
-                        scale, estimator, segments, rr_depth, out)
+                        pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission, em_two_sided,
+                        em_pdf_area, em_scale, estimator, segments, rr_depth, out)

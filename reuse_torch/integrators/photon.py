@@ -67,7 +67,7 @@ class PhotonParams(Parameters):
         1.0, description="photons emitted per pixel: round(ppp x P) photons in all")
     k: Annotated[int, Field(ge=2, le=4096)] = Field(50, description="k, nearest photons of the radiance estimate")
     r_max: Optional[Annotated[float, Field(gt=0.0, le=1.0)]] = Field(
-        0.1, description="largest estimate radius, as a fraction of the scene diagonal; null: no cap")
+        0.1, description="largest estimate radius, as a fraction of the scene's length scale (README M0); null: no cap")
     kernel: pm.Kernel = Field("box", description="estimate kernel: box (uniform), cone (Jensen, k = 1) or "
                                                  "epanechnikov")
     n: Count = Field(512, description="N, final-gather rays per pixel (the mean, with gather_sampler covariance)")
@@ -137,14 +137,14 @@ def gather_rays(scene: Scene, tracer: Tracer, pmap: pm.PhotonMap, pixels: np.nda
     x, nx, rho_x = _surface_frame(scene, prim, d_cam)
     valid = torch.nonzero(prim.mask & (rho_x.amax(1) > 0)).flatten()
     dg = cosine_hemisphere(rng.uniform(key, sid[valid], 8, 2), nx[valid])
-    og = tracer.offset_origin(x[valid], nx[valid])
+    og = tracer.offset_origin(x[valid], nx[valid], prim.prim[valid])
     gh = tracer.intersect(og, dg)
     Ly = path_radiance(scene, tracer, og, dg, key, sid[valid], dim0=10, max_depth=2, estimator="light", first_hits=gh)
     y, ny, rho_y = _surface_frame(scene, gh, dg)
     seen = torch.nonzero(gh.mask & (rho_y.amax(1) > 0)).flatten()  # black surfaces reflect no photon light
     y, ny, rho_y = y[seen], ny[seen], rho_y[seen]
     t0 = time.perf_counter()
-    r_max = None if p.r_max is None else p.r_max * scene.diagonal
+    r_max = None if p.r_max is None else p.r_max * scene.length_scale
     w = pm.estimate_weights(pmap, y.numpy(), ny.numpy(), p.k, r_max, p.kernel, workers=tracer.threads)
     knn_s = time.perf_counter() - t0
     rows = valid[seen].numpy()

@@ -112,7 +112,7 @@ def emit(scene: Scene, tracer: Tracer, count: int, key: int):
     n_e = np.bincount(e, minlength=len(em.index))
     area = scene.areas()[em.index].numpy()
     per = math.pi * (area * (1.0 + em.two_sided.numpy()))[:, None] * em.emission.numpy() / np.maximum(n_e, 1)[:, None]
-    o = tracer.offset_origin(torch.from_numpy(pos), n_t)
+    o = tracer.offset_origin(torch.from_numpy(pos), n_t, em.index.numpy()[e])
     return o, d, per[e], e
 
 
@@ -149,11 +149,11 @@ def trace_photons(scene: Scene, tracer: Tracer, count: int, seed: int, min_bounc
         u = rng.uniform(key, live, EMIT_DIMS + DIMS_PER_BOUNCE * b, DIMS_PER_BOUNCE).numpy()
         q = np.minimum(1.0, rho.max(1))
         ok = u[:, 2] < q
-        live, n, pos = live[ok], n[ok], pos[ok]
+        live, n, pos, face = live[ok], n[ok], pos[ok], hits.prim.numpy()[m][ok]
         power = power[ok] * rho[ok] / q[ok, None]
         n_t = torch.from_numpy(n)
         d = cosine_hemisphere(torch.from_numpy(u[ok, :2].copy()), n_t)
-        o = tracer.offset_origin(torch.from_numpy(pos), n_t)
+        o = tracer.offset_origin(torch.from_numpy(pos), n_t, face)
     cat = [np.concatenate([s[i] for s in stored]) if stored else np.zeros((0, 3)) for i in range(3)]
     return PhotonMap(*cat, emitted=count, emitted_power=total, segments=segments,
                      time_s=time.perf_counter() - t0)

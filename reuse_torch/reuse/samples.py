@@ -26,7 +26,9 @@ class IndirectSamples:
     camera), cam_dist [M] (|o - camera|), pixel [M] int64 (source pixel), psi_var
     [M, 3] or None (Var[psi_k] estimated from two independent sub-paths).
     ``rays`` [P] int64 counts the pass-1 camera rays spawned per pixel (M_p,
-    escaped ones included); ``escaped`` the secondary rays that hit nothing.
+    escaped ones included); ``escaped`` the secondary rays that hit nothing
+    (or a black surface: no sample either, see
+    :func:`reuse_torch.integrators.ilfr.sample_indirect`).
     """
 
     centre: np.ndarray

@@ -15,11 +15,14 @@ Limits (checked by :meth:`Scene.from_meshes`, so built-in and file scenes alike)
   scene at least MIN_EXTENT across and at least MIN_RELATIVE_EXTENT times its
   distance from the world origin: Embree intersects in float32 and its
   ray-triangle test multiplies three coordinates, so outside these bounds hits
-  are lost (measured on the Cornell box scaled by s: the path-traced image is
-  exact for 1e-8 <= s <= 3e11, half dark at s = 1e-10 and at s = 1e12, black
-  at s = 1e13 and s <= 1e-20; translated by 1e4 its mean is off by 0.6 %, by
-  1e5 by 30 %). Radiance does not depend on the unit of length: scale or move
-  such a scene instead.
+  are lost (measured on the Cornell box, 9.6 across, scaled by s, with the
+  per-hit ray offsets of :mod:`reuse_torch.shading`: path-traced and ILFR
+  images are exact for 1e-8 <= s <= 1e11, 0.4 % dark at s = 1e-9, 40 % dark
+  for 1e-13 <= s <= 1e-10 and 18 % at s = 1e12; translated by 1e4 its mean is
+  off by 0.6 %, by 1e5 by 30 %). Radiance does not depend on the unit of
+  length: scale or move such a scene instead. Inside these bounds images do
+  not depend on the scale (bit for bit under powers of two) nor on far-away
+  black geometry (``tests/test_scale.py``).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from ..errors import SceneError
 #: the largest |coordinate| of a vertex or of the camera (float32 ray tracing; see the module docstring)
 MAX_COORDINATE = 1e10
 #: the smallest scene: bounding-box diagonal
-MIN_EXTENT = 1e-6
+MIN_EXTENT = 1e-7
 #: the smallest ratio of the scene's bounding-box diagonal to its largest |vertex coordinate|
 MIN_RELATIVE_EXTENT = 1e-3
 #: the largest emitted radiance per RGB component
@@ -234,9 +237,26 @@ class Scene:
         return float(np.linalg.norm(hi - lo))
 
     @property
+    def length_scale(self) -> float:
+        """The size of the scene's light transport: the bounding-box diagonal of its non-black triangles.
+
+        Every length tolerance and every "fraction of the scene" parameter is
+        relative to it (README, Method M0). Black triangles (albedo 0, no
+        emission) only absorb light, so they are left out: adding far-away
+        black geometry (a ground plane, a backdrop) changes no tolerance, and
+        scaling the scene by s scales it by s.
+        """
+        def f():
+            m = self.material
+            lit = np.array([max(mat.albedo) > 0 or mat.is_emitter for mat in self.materials])[m]
+            v = self.vertices[lit].reshape(-1, 3) if lit.any() else self.vertices.reshape(-1, 3)
+            return float(np.linalg.norm(v.max(0) - v.min(0)))
+        return self._cached("length_scale", f)
+
+    @property
     def epsilon(self) -> float:
-        """Scene-scaled epsilon (README, Method M0: 1e-3 x scene diagonal / 1.7)."""
-        return 1e-3 * self.diagonal / 1.7
+        """Scene-scaled epsilon (README, Method M0: 1e-3 x length_scale / 1.7)."""
+        return 1e-3 * self.length_scale / 1.7
 
     def normals(self) -> torch.Tensor:
         """[F, 3] unit geometric normals n = normalize((v1 - v0) x (v2 - v0)), float64."""
@@ -245,6 +265,14 @@ class Scene:
             n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
             return torch.from_numpy(n / np.linalg.norm(n, axis=1, keepdims=True))
         return self._cached("normals", f)
+
+    def face_scale(self) -> torch.Tensor:
+        """[F] magnitude of each triangle: its largest |vertex coordinate|, float64.
+
+        The scale of Embree's float32 rounding error on hits of that triangle,
+        hence of its ray-origin offsets (:func:`reuse_torch.shading.offset_coord`).
+        """
+        return self._cached("face_scale", lambda: torch.from_numpy(np.abs(self.vertices).max(axis=(1, 2))))
 
     def areas(self) -> torch.Tensor:
         """[F] triangle areas, float64."""
