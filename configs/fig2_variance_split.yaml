@@ -9,7 +9,7 @@
 name: fig2_variance_split
 scene: cornell_box
 resolution: [128, 128]
-seeds: 32                       # the paper used 256 independent renders
+seeds: 16                       # the paper used 256 independent renders; 16 fit the 2-core machine
 reference: {method: path, spp: 4096, seed: 1000}
 metrics: [rmse_indirect, relmse_indirect, rmse, relmse]
 runs:

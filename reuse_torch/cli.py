@@ -41,7 +41,14 @@ COMMON_RENDER_FLAGS = ("--method", "--seed", "--width", "--height", "--out", "--
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (``reuse-torch render: error: ...``), exit status 2."""
+    """argparse, but a usage error is one line (``reuse-torch render: error: ...``), exit status 2.
+
+    Flags are never abbreviated: ``--n`` must not quietly become ``--name``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> typing.NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -71,11 +78,15 @@ def _yaml_value(text: str) -> Any:
     """A flag value that is a name, a list ``[1, 2]`` or a mapping ``{type: contrast, thresholds: [..]}``."""
     import yaml
 
+    from .yamlio import loads_unique
+
     if text[:1] in "[{":
         try:
-            return yaml.safe_load(text)
+            return loads_unique(text)  # a key given twice is an error, as in files
         except yaml.YAMLError as e:
-            raise argparse.ArgumentTypeError(f"cannot read {text!r} as YAML: {e}") from None
+            raise argparse.ArgumentTypeError(f"cannot read {text!r} as YAML: {' '.join(str(e).split())}") from None
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"cannot read {text!r}: {e}") from None
     return text
 
 
@@ -212,7 +223,7 @@ def parse_render(argv: list[str]) -> argparse.Namespace:
     from .integrators import get_method
     from .plugins import load_plugins
 
-    pre = argparse.ArgumentParser(add_help=False)
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     pre.add_argument("--method", default="path")
     pre.add_argument("--plugin", action="append", default=[])
     known, _ = pre.parse_known_args(argv[1:])
@@ -238,28 +249,46 @@ def _as_flag_error(e: InputError) -> InputError:
 
 def _check_output(out: Path, stem: str) -> None:
     """Fail before rendering if the outputs could not be written: a bad stem, or an unwritable directory."""
-    if not stem or "/" in stem or "\\" in stem or stem in (".", "..") or stem.startswith(".") or len(stem) > 200:
+    if (not stem or "/" in stem or "\\" in stem or "\0" in stem or stem in (".", "..") or stem.startswith(".")
+            or len(stem.encode("utf-8", "surrogateescape")) > 200):
         raise InputError(None, "--name", f"expected a plain file name (no path separators, not starting with '.', "
-                                         f"at most 200 characters), got {stem!r}")
+                                         f"at most 200 bytes), got {stem[:80]!r}{'...' if len(stem) > 80 else ''}")
     _check_directory(out)
 
 
-def _check_directory(out: Path) -> None:
-    """``out`` is, or can be made, a writable directory (checked on its first existing ancestor)."""
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise InputError(None, "--out", f"{probe} is not a directory")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise InputError(None, "--out", f"{probe} is not writable")
+def _check_directory(*dirs: Path) -> None:
+    """Each of ``dirs`` is, or is made here, a directory a file can be written into; else one line at ``--out``.
+
+    Made and probed before any work, so no render is lost to an unwritable
+    destination (a file in the way, a dangling link, a read-only or virtual
+    file system, a link loop). All are looked at before any is made.
+    """
+    import tempfile
+
+    for out in dirs:
+        probe = out
+        while not (probe.exists() or probe.is_symlink()) and probe != probe.parent:
+            probe = probe.parent
+        if probe.exists() and not probe.is_dir():
+            raise InputError(None, "--out", f"{probe} is not a directory")
+        if probe.is_symlink() and not probe.exists():
+            raise InputError(None, "--out", f"{probe} is a broken symbolic link (or a loop of links)")
+    for out in dirs:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=out, prefix=".write-probe-"):
+                pass
+        except OSError as e:
+            why = "not writable" if isinstance(e, PermissionError) or e.errno == 30 else (e.strerror or str(e)).lower()
+            raise InputError(None, "--out", f"{out} cannot hold the outputs: {why}") from None
 
 
 def _set_threads(n: int | None) -> None:
     if n is None:
         return
-    if n < 1:
-        raise InputError(None, "--threads", f"must be >= 1, got {n}")
+    cores = os.cpu_count() or 1
+    if not 1 <= n <= 4 * cores:
+        raise InputError(None, "--threads", f"must be in [1, {4 * cores}] (4 x the {cores} cores), got {n}")
     import numba
     import torch
 
@@ -273,7 +302,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .io import nonfinite_counts, save_image
     from .progress import Progress
     from .provenance import git_revision
-    from .resources import check_memory
+    from .resources import check_memory, check_work
     from .scene import get_scene
     from .tracer import Tracer
 
@@ -290,9 +319,9 @@ def cmd_render(args: argparse.Namespace) -> int:
         if v is not None and not 1 <= v <= 1 << 14:
             raise InputError(None, flag, f"must be in [1, 16384], got {v}")
     scene = get_scene(args.scene, args.width, args.height)
-    check_memory(method.estimate_memory(params, scene.camera.num_pixels),
-                 f"{method.name} at {scene.camera.width}x{scene.camera.height} ({method.stem(params)})",
-                 None, None, allow=args.yes)
+    what = f"{method.name} at {scene.camera.width}x{scene.camera.height} ({method.stem(params)})"
+    check_memory(method.estimate_memory(params, scene.camera.num_pixels), what, None, None, allow=args.yes)
+    check_work(method.estimate_rays(params, scene.camera.num_pixels), what, None, None, allow=args.yes)
     reference = _read_reference(args.reference, scene) if args.reference else None
     stem = args.name or f"{scene.name}_{method.name}_{method.stem(params)}_s{args.seed}"
     out = Path(args.out) / stem
@@ -368,7 +397,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_resources(exp, args.yes)
     for note in exp.notes:
         print(f"reuse-torch: note: {note}", file=sys.stderr)
-    _check_directory(Path(args.out))
+    _check_directory(Path(args.out) / exp.name / "runs", Path(args.out) / "cache" / "reference")
 
     def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
         raise KeyboardInterrupt
@@ -376,7 +405,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     old_handler = signal.signal(signal.SIGTERM, on_term)
     try:
         summary = run_experiment(exp, args.out, progress=not args.quiet)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemError) as e:
+        if not _by_interrupt(e):
+            raise
         print(f"reuse-torch: interrupted; finished runs are in {Path(args.out) / exp.name / 'runs'}; "
               f"rerun the same command to resume", file=sys.stderr)
         return 130
@@ -476,7 +507,25 @@ def cmd_list(args: argparse.Namespace) -> int:
 COMMANDS = {"render": cmd_render, "run": cmd_run, "report": cmd_report, "compare": cmd_compare, "list": cmd_list}
 
 
+def _by_interrupt(e: BaseException) -> bool:
+    """An exception that a Ctrl-C caused: KeyboardInterrupt itself, or the SystemError numba raises when the
+    interrupt lands while a compiled function returns ("returned a result with an exception set")."""
+    while e is not None:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The ``reuse-torch`` command; exit status 0, 1 (some runs failed), 2 (bad input) or 130 (interrupted).
+
+    Called as the console script (``argv`` None), an interrupted process
+    ends with ``os._exit(130)`` once its message is out: numba's and Embree's
+    worker threads may still be running, and tearing the interpreter down
+    under them can crash it.
+    """
+    console = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         with warnings.catch_warnings():
@@ -485,13 +534,20 @@ def main(argv: list[str] | None = None) -> int:
                 args = parse_render(argv)
             else:
                 args = build_parser().parse_args(argv)
-            return COMMANDS[args.command](args)
+            code = COMMANDS[args.command](args)
     except InputError as e:
         print(f"reuse-torch: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemError) as e:
+        if not _by_interrupt(e):
+            raise
         print("reuse-torch: interrupted; nothing was written", file=sys.stderr)
-        return 130
+        code = 130
+    if code == 130 and console:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return code
 
 
 if __name__ == "__main__":

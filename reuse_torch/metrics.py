@@ -35,6 +35,10 @@ from skimage.metrics import structural_similarity
 
 from .io.preview import srgb_oetf
 
+
+class UndefinedMetric(ValueError):
+    """The metric has no value for this reference (FLIP of a black reference): not applicable, not a failure."""
+
 RELMSE_EPS = 1e-2
 RELMSE_FORMULA = "mean((x - y)^2 / (y^2 + 1e-2))"
 SSIM_K1, SSIM_K2, SSIM_SIGMA = 0.01, 0.03, 1.5  # Wang et al. 2004: K1, K2, Gaussian window sigma
@@ -144,12 +148,12 @@ def flip(x: ArrayLike, y: ArrayLike, ppd: float = FLIP_PPD) -> float:
     single exposure, clipping the highlights.
 
     Negative values (which reconstructions can produce) are clamped to 0. A black reference
-    (max luminance <= 2^-20) has no exposure range: ValueError (the library would exit the process).
+    (max luminance <= 2^-20) has no exposure range: :class:`UndefinedMetric` (the library would exit the process).
     """
     a, b = _rgb("flip", x, y)
     a, b = np.maximum(a, 0.0), np.maximum(b, 0.0)
     if float((b @ np.array([0.2126, 0.7152, 0.0722])).max()) <= 2.0**-20:  # Rec. 709 luminance
-        raise ValueError("flip: the reference is black (max luminance <= 2^-20); HDR-FLIP has no exposure range")
+        raise UndefinedMetric("flip: the reference is black (max luminance <= 2^-20); HDR-FLIP has no exposure range")
     if not ppd > 0:
         raise ValueError(f"flip: ppd must be > 0, got {ppd}")
     err, _, _ = flip_evaluator.evaluate(

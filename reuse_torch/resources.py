@@ -1,9 +1,12 @@
 """Bounded work: estimate what a render or an experiment needs before starting, and refuse the impossible.
 
-Methods estimate their peak memory from their parameters and the pixel
-count (:meth:`~reuse_torch.integrators.base.Method.estimate_memory`); the CLI
+Methods estimate their peak memory and the rays they trace from their
+parameters and the pixel count
+(:meth:`~reuse_torch.integrators.base.Method.estimate_memory`,
+:meth:`~reuse_torch.integrators.base.Method.estimate_rays`); the CLI
 and the config loader compare it with the memory available and refuse, in
 one line that says what would be needed, unless told to go ahead (``--yes``).
+The same goes for work: a render of more than MAX_RAYS rays is refused.
 The estimates are deliberately coarse (within ~2x): their job is to stop a
 240 GB allocation before it starts, not to budget the last megabyte.
 """
@@ -17,6 +20,8 @@ from .errors import InputError
 
 #: refuse a job whose estimate exceeds this fraction of the available memory
 MEMORY_FRACTION = 0.9
+#: refuse a render that traces more rays than this (hours of work at a few M rays/s per core)
+MAX_RAYS = 2e10
 
 
 def available_memory() -> int:
@@ -35,6 +40,14 @@ def available_memory() -> int:
 
 def gigabytes(n: float) -> str:
     return f"{n / 2**30:.1f} GB" if n >= 2**28 else f"{n / 2**20:.0f} MB"
+
+
+def check_work(rays: float, what: str, source: str | Path | None, field: str | None, allow: bool = False) -> None:
+    """:class:`InputError` if a render would trace more than MAX_RAYS rays (0: unknown, never refused)."""
+    if rays > MAX_RAYS and not allow:
+        raise InputError(source, field, f"{what} traces about {rays:.2g} rays, above the limit of {MAX_RAYS:.0e} "
+                                        "(hours of work on this machine); lower the resolution or rates, "
+                                        "or pass --yes to go ahead")
 
 
 def check_memory(need: int, what: str, source: str | Path | None, field: str | None, allow: bool = False,

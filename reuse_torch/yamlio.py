@@ -133,6 +133,18 @@ def _yaml_problem(e: yaml.YAMLError, text: str) -> tuple[str, str]:
     return where, f"invalid YAML: {problem}"
 
 
+def loads_unique(text: str) -> Any:
+    """``yaml.safe_load(text)`` with :class:`UniqueKeyLoader`: ValueError for a key given twice (a flag's value)."""
+    loader = UniqueKeyLoader(text)
+    try:
+        return loader.get_single_data()
+    except _DuplicateKey as d:
+        raise ValueError(f"duplicate key {d.key!r} (first at column {d.first.start_mark.column + 1}, again at column "
+                         f"{d.again.start_mark.column + 1})") from None
+    finally:
+        loader.dispose()
+
+
 def load_yaml(path: str | Path, source: str | Path | None = None, *, what: str = "file") -> Any:
     """The YAML document in ``path`` (``yaml.safe_load`` semantics), rejecting duplicate keys.
 

@@ -82,6 +82,8 @@ from ..params import Count, Parameters, field_path, kind
 from .masks import MASKED_METRIC_NAMES
 from .sweeps import Point, RunGroup, check_run_count, expand_group, parse_group
 
+#: the smallest image side SSIM takes (its 11x11 window)
+SSIM_MIN_SIDE = 11
 #: top-level keys a ``quick:`` section may override
 QUICK_TOP_KEYS = ("seeds", "resolution", "reference", "executor", "metrics")
 #: image metrics by name (:data:`reuse_torch.metrics.IMAGE_METRICS`); ``<name>_indirect`` compares the indirect layers
@@ -287,15 +289,22 @@ def load_config(path: str | os.PathLike, quick: bool = False, allow_large: bool 
 
 
 def check_resources(exp: Experiment, allow_large: bool = False) -> None:
-    """:class:`InputError` if a point's memory estimate, times the workers running at once, exceeds what is free."""
-    from ..resources import check_memory
+    """:class:`InputError` if a point's memory estimate, times the workers running at once, exceeds what is free,
+    or if a point would trace more than :data:`~reuse_torch.resources.MAX_RAYS` rays."""
+    from ..resources import check_memory, check_work
 
     P = exp.resolution[0] * exp.resolution[1]
     workers = 1 if exp.executor.type == "serial" else exp.executor.workers
     for g, p in ((g, p) for g in exp.groups for p in exp.points if p.group == g.index):
         m = get_method(p.method)
-        check_memory(m.estimate_memory(p.model, P), f"{p.label} at {exp.resolution[0]}x{exp.resolution[1]}",
-                     exp.source, f"runs[{g.index}]", allow=allow_large, workers=workers)
+        what = f"{p.label} at {exp.resolution[0]}x{exp.resolution[1]}"
+        check_memory(m.estimate_memory(p.model, P), what, exp.source, f"runs[{g.index}]", allow=allow_large,
+                     workers=workers)
+        check_work(m.estimate_rays(p.model, P), what, exp.source, f"runs[{g.index}]", allow=allow_large)
+    ref = exp.reference
+    if ref.params is not None:
+        check_work(get_method(ref.method).estimate_rays(ref.params, P), f"the reference at {ref.spp} spp",
+                   exp.source, "reference.spp", allow=allow_large)
 
 
 def read_document(path: Path) -> dict:
@@ -341,7 +350,8 @@ def _quick_document(source: Path, doc: dict, full: Experiment) -> tuple[dict, di
     q = doc.get("quick")
     if q is None:
         w, h = full.resolution
-        q = {"seeds": list(full.seeds[:2]), "resolution": [max(8, w // 2), max(8, h // 2)]}
+        lo = SSIM_MIN_SIDE if any(m.split("_")[0] == "ssim" for m in full.metrics) else 8  # the implicit quick
+        q = {"seeds": list(full.seeds[:2]), "resolution": [max(min(lo, w), w // 2), max(min(lo, h), h // 2)]}
     run_keys = sorted({k for name in method_names() for k in get_method(name).Params.field_names()})
     allowed = list(QUICK_TOP_KEYS) + run_keys
     if not isinstance(q, Mapping):
@@ -381,7 +391,7 @@ def _experiment(source: Path, doc: dict, top: ConfigFile, scene_info, plugins: t
         raise InputError(source, "name", f"the file's stem {name!r} is not a valid name; set name: explicitly")
     resolution = top.resolution or (scene.camera.width, scene.camera.height)
     small = [m for m in top.metrics if m.split("_")[0] == "ssim"]
-    if small and min(resolution) < 11:
+    if small and min(resolution) < SSIM_MIN_SIDE:
         raise InputError(source, where("metrics"), f"{small[0]} needs images of at least 11x11 pixels (its window), "
                                                    f"the resolution is {resolution[0]}x{resolution[1]}")
     reference = _reference(source, top.reference, where("reference"))

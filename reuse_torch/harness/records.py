@@ -38,10 +38,13 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
     metric with ``_indirect``) the ``indirect`` layers, the part the reuse
     methods reconstruct (direct light is estimated apart and not reused). A
     metric of a layer the run does not have (a plugin method without an
-    indirect layer) is None: not applicable, not a failure. ``*_contact``
+    indirect layer), or one the reference leaves undefined (FLIP of a black
+    reference, :class:`~reuse_torch.metrics.UndefinedMetric`), is None: not
+    applicable, not a failure. ``*_contact``
     metrics use the reference's contact mask (:mod:`.masks`).
     """
     from ..metrics import IMAGE_METRICS as fns
+    from ..metrics import UndefinedMetric
     from .masks import masked_metric
 
     out: dict[str, float | None] = {}
@@ -51,7 +54,10 @@ def compute_metrics(layers: dict, reference: dict, names: Iterable[str]) -> dict
             continue
         fn, _, part = n.partition("_")
         layer = part or "image"
-        out[n] = float(fns[fn](layers[layer], reference[layer])) if layer in layers and layer in reference else None
+        try:
+            out[n] = float(fns[fn](layers[layer], reference[layer])) if layer in layers and layer in reference else None
+        except UndefinedMetric:
+            out[n] = None
     return out
 
 

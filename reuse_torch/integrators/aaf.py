@@ -393,6 +393,9 @@ class Aaf(Method):
         return [f"cached samples {m['cached_samples']}, paths {m['paths_traced']}, "
                 f"mean window radius {m['mean_window_radius']:.1f} px"]
 
+    def estimate_rays(self, params: AafParams, num_pixels: int) -> float:
+        return float(num_pixels) * (params.direct_spp + PROBE_RAYS**2 + params.mp * (params.paths or 64))
+
     def estimate_memory(self, params: AafParams, num_pixels: int) -> int:
         """~130 B per matrix entry (P (2R+1)^2 of them) for H_Omega, ~1 KB of taps per pixel, ~300 MB of chunks."""
         taps = (2 * params.radius + 1) ** 2 if params.heuristic_map else 0

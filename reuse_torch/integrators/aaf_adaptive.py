@@ -162,6 +162,9 @@ class AafAdaptive(Method):
         m = render.metadata
         return [f"cached samples {m['cached_samples']}, paths {m['paths_traced']}"] + allocation_note(m)
 
+    def estimate_rays(self, params: AafAdaptiveParams, num_pixels: int) -> float:
+        return float(num_pixels) * (params.direct_spp + 16 + (params.m1 + params.mbar2) * (params.paths or 64))
+
     def estimate_memory(self, params: AafAdaptiveParams, num_pixels: int) -> int:
         return 130 * num_pixels * (2 * params.radius + 1) ** 2 + 1024 * num_pixels + (300 << 20)
 

@@ -301,6 +301,10 @@ class Adaptive(Method):
         progress.plan(("stage 1", P * p0.m1, 4.0), ("heuristic", P * p0.n1 if needs & RECONSTRUCTION_FIELDS else 0),
                       *(stage for run in per_run for stage in run))
 
+    def estimate_rays(self, params: AdaptiveParams, num_pixels: int) -> float:
+        return float(num_pixels) * ((params.m1 + params.mbar2) * (1 + 16 * params.recursive_passes)
+                                    + params.n1 * params.rounds + params.n2)
+
     def estimate_memory(self, params: AdaptiveParams, num_pixels: int) -> int:
         needs = params.sampler.build().needs
         kept = params.n1 if "matrices" in needs else 0

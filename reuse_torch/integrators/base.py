@@ -102,6 +102,10 @@ class Method:
         """Peak bytes a render of ``num_pixels`` pixels needs (coarse; 0: unknown). See :mod:`reuse_torch.resources`."""
         return 0
 
+    def estimate_rays(self, params: Parameters, num_pixels: int) -> float:
+        """Rays (camera paths, samples, reconstruction rays) a render of ``num_pixels`` traces (coarse; 0: unknown)."""
+        return 0.0
+
     def preview_params(self, params: Parameters) -> Parameters:
         """``params`` with :attr:`preview` applied: the same kernels, a tiny amount of work."""
         return self.params(params.as_dict() | dict(self.preview)) if self.preview else params

@@ -314,6 +314,9 @@ class Ilfr(Method):
     def summary_lines(self, render: Render) -> list[str]:
         return ilfr_summary_lines(render.metadata)
 
+    def estimate_rays(self, params: IlfrParams, num_pixels: int) -> float:
+        return float(num_pixels) * (params.mp * (1 + params.gather_rays * params.recursive_passes) + params.n)
+
     def estimate_memory(self, params: IlfrParams, num_pixels: int) -> int:
         return ilfr_memory(num_pixels * params.mp, num_pixels, params.gather_rays if params.recursive_passes else 0)
 

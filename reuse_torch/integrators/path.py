@@ -213,6 +213,9 @@ class PathTracer(Method):
     def stem(self, params: PathParams) -> str:
         return f"{params.spp}spp"
 
+    def estimate_rays(self, params: PathParams, num_pixels: int) -> float:
+        return float(num_pixels) * params.spp
+
     def estimate_memory(self, params: PathParams, num_pixels: int) -> int:
         # per pixel: 4 float64 RGB sums and the output layers; per chunk: ~1 KB per path in flight
         return 200 * num_pixels + 1024 * (1 << 17) + (64 << 20)

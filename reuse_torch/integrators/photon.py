@@ -310,6 +310,9 @@ class PhotonMapping(Method):
         return [f"photons emitted {m['photons_emitted']}, stored {m['photons_stored']}, distinct photons per pixel "
                 f"{m['mean_photons_per_pixel']:.0f}, mean radius {m['mean_radius']:.4g}, kNN queries {m['knn_queries']}"]
 
+    def estimate_rays(self, params: PhotonParams, num_pixels: int) -> float:
+        return float(params.photons(num_pixels)) + float(num_pixels) * params.n
+
     def estimate_memory(self, params: PhotonParams, num_pixels: int) -> int:
         # ~100 B per stored photon (+ tree), ~40 B per kNN entry of a 2^16-ray chunk, outputs per pixel
         return 300 * params.photons(num_pixels) + 40 * params.k * (1 << 16) * 4 + 300 * num_pixels + (200 << 20)

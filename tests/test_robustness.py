@@ -1,0 +1,147 @@
+"""Bad input and stressful requests stop before any work with one line naming the flag or field (exit 2).
+
+Classes (the robustness issue): outputs that cannot be written, work without
+bounds, flags that are not what they look like, interrupts that land inside
+compiled code, metrics a reference leaves undefined.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+import yaml
+
+from reuse_torch.cli import _by_interrupt, main
+
+TINY = ["--width", "8", "--height", "8", "--spp", "1"]
+
+
+def status(argv: list[str]) -> int:
+    """The exit status of ``reuse-torch argv`` (argparse exits by SystemExit, the commands return)."""
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return int(e.code)
+
+
+def one_line_error(capsys, flag: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert flag in err, err
+    return err
+
+
+def _dangling(tmp_path):
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere" / "deeper")
+    return tmp_path / "link"
+
+
+def _loop(tmp_path):
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    return tmp_path / "loop" / "x"
+
+
+def _under_file(tmp_path):
+    (tmp_path / "f").write_text("")
+    return tmp_path / "f" / "sub"
+
+
+@pytest.mark.parametrize("make_out", [_dangling, _loop, _under_file], ids=["dangling link", "link loop", "under a file"])
+def test_render_out_that_cannot_hold_files_fails_before_rendering(tmp_path, capsys, monkeypatch, make_out):
+    from reuse_torch.integrators import PathTracer
+
+    def never(*a, **kw):
+        raise AssertionError("rendered before checking --out")
+
+    monkeypatch.setattr(PathTracer, "render", never)
+    assert main(["render", "cornell_box", *TINY, "--out", str(make_out(tmp_path))]) == 2
+    one_line_error(capsys, "--out")
+
+
+@pytest.mark.parametrize("blocked", ["cache", "tiny_quick"])
+def test_run_whose_subfolder_is_a_file_fails_before_rendering(tmp_path, capsys, blocked):
+    (tmp_path / blocked).write_text("in the way")
+    t0 = time.perf_counter()
+    assert main(["run", "configs/example_tiny.yaml", "--quick", "--out", str(tmp_path), "-q"]) == 2
+    one_line_error(capsys, "--out")
+    assert time.perf_counter() - t0 < 30 and sorted(p.name for p in tmp_path.iterdir()) == [blocked]
+
+
+def test_name_is_bounded_in_bytes_not_characters(tmp_path, capsys):
+    assert main(["render", "cornell_box", *TINY, "--out", str(tmp_path), "--name", "\u00e9" * 199]) == 2
+    one_line_error(capsys, "--name")
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["render", "cornell_box", "--width", "1024", "--height", "1024", "--spp", "65536"], "rays"),
+    (["render", "cornell_box", "--method", "ilfr", "--width", "2048", "--height", "2048", "--n", "8192"], "rays"),
+    (["render", "cornell_box", *TINY, "--threads", "100000"], "--threads"),
+    (["render", "cornell_box", "--method", "path", "--n", "4", *TINY], "--n"),  # not --name
+    (["run", "configs/example_tiny.yaml", "--work", "1"], "--work"),  # not --workers
+    (["render", "cornell_box", "--method", "adaptive", "--sampler", "{type: sure, eps: 0.1, eps: 0.2}",
+      "--width", "8", "--height", "8"], "duplicate key 'eps'"),
+])
+def test_unbounded_or_ambiguous_requests_are_refused(tmp_path, capsys, argv, flag):
+    t0 = time.perf_counter()
+    assert status([*argv, "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, flag)
+    assert time.perf_counter() - t0 < 30  # refused up front, not after hours of work
+
+
+def test_config_work_bound_names_the_field(tmp_path, capsys):
+    cfg = {"name": "huge", "scene": "cornell_box", "resolution": [2048, 2048], "seeds": 1,
+           "reference": {"spp": 64}, "runs": [{"method": "path", "spp": 65536}]}
+    path = tmp_path / "huge.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = one_line_error(capsys, "runs[0]")
+    assert str(path) in err and "--yes" in err
+
+
+def test_a_valid_small_config_with_ssim_loads(tmp_path):
+    """The implicit quick section (half the resolution) keeps SSIM's 11x11 window."""
+    from reuse_torch.harness import load_config
+
+    cfg = {"name": "small", "scene": "cornell_box", "resolution": [16, 16], "seeds": 1, "metrics": ["ssim"],
+           "reference": {"spp": 4}, "runs": [{"method": "path", "spp": 1}]}
+    (tmp_path / "small.yaml").write_text(yaml.safe_dump(cfg))
+    assert load_config(tmp_path / "small.yaml").resolution == (16, 16)
+    assert min(load_config(tmp_path / "small.yaml", quick=True).resolution) >= 11
+
+
+def test_an_interrupt_inside_compiled_code_counts_as_an_interrupt(tmp_path, capsys, monkeypatch):
+    """numba turns a Ctrl-C that lands as a compiled function returns into a SystemError."""
+    from reuse_torch.integrators import PathTracer
+
+    def interrupted(self, *a, **kw):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise SystemError("CPUDispatcher(_build_bvh) returned a result with an exception set")  # noqa: B904
+
+    monkeypatch.setattr(PathTracer, "render", interrupted)
+    assert main(["render", "cornell_box", *TINY, "--out", str(tmp_path)]) == 130
+    assert capsys.readouterr().err.strip() == "reuse-torch: interrupted; nothing was written"
+    assert not _by_interrupt(SystemError("a real bug"))
+
+
+def test_flip_of_a_black_reference_is_not_applicable_not_a_failure():
+    import numpy as np
+
+    from reuse_torch.harness.records import compute_metrics
+
+    black = {"image": np.zeros((4, 4, 3), np.float32)}
+    run = {"image": np.full((4, 4, 3), 0.5, np.float32)}
+    m = compute_metrics(run, black, ["flip", "rmse"])
+    assert m["flip"] is None and m["rmse"] == pytest.approx(0.5)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_out_fails_before_rendering(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    assert main(["render", "cornell_box", *TINY, "--out", str(ro)]) == 2
+    one_line_error(capsys, "--out")
