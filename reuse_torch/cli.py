@@ -313,6 +313,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     try:
         params = method.params(args.param_values)
         method.check_inputs(params)
+        for name, why in method.unused(params).items():
+            if name in args.param_values:
+                raise InputError(None, name, f"{why}: drop the flag or set what makes it count")
     except InputError as e:
         raise _as_flag_error(e) from None
     for flag, v in (("--width", args.width), ("--height", args.height)):

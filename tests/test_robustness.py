@@ -145,3 +145,18 @@ def test_read_only_out_fails_before_rendering(tmp_path, capsys):
     ro.chmod(0o555)
     assert main(["render", "cornell_box", *TINY, "--out", str(ro)]) == 2
     one_line_error(capsys, "--out")
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--method", "ilfr", "--gather-rays", "32", "--n", "4"], "--gather-rays"),
+    (["--method", "photon", "--n1", "8", "--n", "4"], "--n1"),
+    (["--method", "photon", "--floor", "2", "--n", "4"], "--floor"),
+])
+def test_a_flag_without_effect_in_its_mode_is_refused(tmp_path, capsys, argv, flag):
+    assert status(["render", "cornell_box", "--width", "8", "--height", "8", *argv, "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, flag)
+
+
+def test_the_same_flag_in_the_mode_that_uses_it_renders(tmp_path):
+    assert status(["render", "cornell_box", "--width", "8", "--height", "8", "--method", "ilfr", "--n", "4",
+                   "--gather-rays", "4", "--recursive-passes", "1", "--out", str(tmp_path), "-qq"]) == 0

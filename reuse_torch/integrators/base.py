@@ -102,6 +102,11 @@ class Method:
         """Peak bytes a render of ``num_pixels`` pixels needs (coarse; 0: unknown). See :mod:`reuse_torch.resources`."""
         return 0
 
+    def unused(self, params: Parameters) -> dict[str, str]:
+        """{parameter: why} of the parameters that have no effect with these values (``gather_rays`` without
+        recursive filtering). The CLI refuses such a flag when it is given; a config sweep may hold them."""
+        return {}
+
     def estimate_rays(self, params: Parameters, num_pixels: int) -> float:
         """Rays (camera paths, samples, reconstruction rays) a render of ``num_pixels`` traces (coarse; 0: unknown)."""
         return 0.0

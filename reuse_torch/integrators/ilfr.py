@@ -314,6 +314,9 @@ class Ilfr(Method):
     def summary_lines(self, render: Render) -> list[str]:
         return ilfr_summary_lines(render.metadata)
 
+    def unused(self, params: IlfrParams) -> dict[str, str]:
+        return {} if params.recursive_passes else {"gather_rays": "has no effect without recursive_passes >= 1"}
+
     def estimate_rays(self, params: IlfrParams, num_pixels: int) -> float:
         return float(num_pixels) * (params.mp * (1 + params.gather_rays * params.recursive_passes) + params.n)
 

@@ -254,6 +254,10 @@ class PhotonMapping(Method):
     rate_keys = ("ppp", "n")
     preview = {"ppp": 0.5, "n": 2, "n1": 1, "floor": 1}
 
+    def unused(self, params: PhotonParams) -> dict[str, str]:
+        why = "has no effect with gather_sampler uniform (it sets the covariance gather sampler's stage 1)"
+        return {} if params.gather_sampler == "covariance" else {"n1": why, "floor": why}
+
     def check_inputs(self, params: PhotonParams) -> None:
         if params.gather_sampler == "covariance":
             if params.n1 > params.n:
