@@ -151,6 +151,7 @@ def test_read_only_out_fails_before_rendering(tmp_path, capsys):
     (["--method", "ilfr", "--gather-rays", "32", "--n", "4"], "--gather-rays"),
     (["--method", "photon", "--n1", "8", "--n", "4"], "--n1"),
     (["--method", "photon", "--floor", "2", "--n", "4"], "--floor"),
+    (["--method", "adaptive", "--sampler", "uniform", "--n1", "64", "--n2", "4"], "--n1"),
 ])
 def test_a_flag_without_effect_in_its_mode_is_refused(tmp_path, capsys, argv, flag):
     assert status(["render", "cornell_box", "--width", "8", "--height", "8", *argv, "--out", str(tmp_path)]) == 2

@@ -301,6 +301,12 @@ class Adaptive(Method):
         progress.plan(("stage 1", P * p0.m1, 4.0), ("heuristic", P * p0.n1 if needs & RECONSTRUCTION_FIELDS else 0),
                       *(stage for run in per_run for stage in run))
 
+    def unused(self, params: AdaptiveParams) -> dict[str, str]:
+        if params.rounds > 1 or set(params.sampler.build().needs) & RECONSTRUCTION_FIELDS:
+            return {}
+        return {"n1": f"has no effect with the {params.sampler.label} sampler (it needs no stage-1 reconstruction) "
+                      "and one round"}
+
     def estimate_rays(self, params: AdaptiveParams, num_pixels: int) -> float:
         return float(num_pixels) * ((params.m1 + params.mbar2) * (1 + 16 * params.recursive_passes)
                                     + params.n1 * params.rounds + params.n2)
