@@ -8,7 +8,7 @@
 name: fig8_photon
 scene: cornell_box
 resolution: [128, 128]
-seeds: 16
+seeds: 8                        # 16 take about an hour on 2 cores (a photon run with 512 gather rays is ~55 s)
 reference: {method: path, spp: 4096, seed: 1000}
 metrics: [rmse_indirect, rmse_indirect_contact, rmse, rmse_contact, relmse_indirect]
 runs:

@@ -523,10 +523,11 @@ def _by_interrupt(e: BaseException) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """The ``reuse-torch`` command; exit status 0, 1 (some runs failed), 2 (bad input) or 130 (interrupted).
 
-    Called as the console script (``argv`` None), an interrupted process
+    Called as the console script (``argv`` None), an interrupted ``render``
     ends with ``os._exit(130)`` once its message is out: numba's and Embree's
     worker threads may still be running, and tearing the interpreter down
-    under them can crash it.
+    under them can crash it. ``run`` renders in worker processes and exits
+    normally, so that multiprocessing releases its semaphores.
     """
     console = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -546,7 +547,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print("reuse-torch: interrupted; nothing was written", file=sys.stderr)
         code = 130
-    if code == 130 and console:
+    if code == 130 and console and argv[:1] == ["render"]:  # run's pools clean up at a normal exit
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(130)

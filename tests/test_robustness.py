@@ -161,3 +161,57 @@ def test_a_flag_without_effect_in_its_mode_is_refused(tmp_path, capsys, argv, fl
 def test_the_same_flag_in_the_mode_that_uses_it_renders(tmp_path):
     assert status(["render", "cornell_box", "--width", "8", "--height", "8", "--method", "ilfr", "--n", "4",
                    "--gather-rays", "4", "--recursive-passes", "1", "--out", str(tmp_path), "-qq"]) == 0
+
+
+def test_ctrl_c_of_a_parallel_run_stops_cleanly(tmp_path):
+    """SIGINT mid-sweep (2 workers): exit 130, one line, no leaked-semaphore warning, no worker left."""
+    import signal
+    import subprocess
+    import sys
+
+    cfg = {"name": "sig", "scene": "cornell_box", "resolution": [48, 48], "seeds": 6, "reference": {"spp": 16},
+           "executor": {"type": "local", "workers": 2}, "runs": [{"method": "ilfr", "mp": [1, 2], "n": 128}]}
+    (tmp_path / "sig.yaml").write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, "-c", "import sys; from reuse_torch.cli import main; sys.exit(main())",
+           "run", str(tmp_path / "sig.yaml"), "--out", str(tmp_path / "out"), "--quiet"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    runs = tmp_path / "out" / "sig" / "runs"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (runs.is_dir() and list(runs.glob("*.json"))):
+        time.sleep(0.2)  # interrupt once the first run is written: the pool is busy with the others
+    workers = children_of(p.pid)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    lines = err.decode().strip().splitlines()
+    assert p.returncode == 130 and len(lines) == 1 and "interrupted" in lines[0], lines
+    finished = sorted(runs.glob("*.json"))
+    assert finished and all(f.with_suffix(".exr").exists() for f in finished)  # whole runs only
+    assert workers
+    for _ in range(50):  # the resource tracker ends once its last client is gone
+        alive = [w for w in workers if _alive(w)]
+        if not alive:
+            break
+        time.sleep(0.1)
+    assert not alive, alive
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie is gone
+    except OSError:
+        return False
+
+
+def children_of(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d))
+    return out

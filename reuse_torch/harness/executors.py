@@ -160,6 +160,9 @@ class LocalExecutor:
                 p.terminate()
         for p in procs:
             p.join(timeout=5)
+        # the manager thread now sees the workers gone and closes the pool's queues: their semaphores are
+        # released instead of reported as leaked by the resource tracker at exit
+        pool.shutdown(wait=True)
 
     def map_unordered(self, fn: Callable, items: Iterable) -> Iterator[tuple[Any, Any]]:
         assert self._pool is not None, "use LocalExecutor as a context manager"
