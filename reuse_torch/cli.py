@@ -247,69 +247,19 @@ def _as_flag_error(e: InputError) -> InputError:
     return InputError(None, _flag(head) + (f" ({rest})" if rest else ""), e.message)
 
 
-def _check_output(out: Path, stem: str) -> None:
-    """Fail before rendering if the outputs could not be written: a bad stem, or an unwritable directory."""
-    if (not stem or "/" in stem or "\\" in stem or "\0" in stem or stem in (".", "..") or stem.startswith(".")
-            or len(stem.encode("utf-8", "surrogateescape")) > 200):
-        raise InputError(None, "--name", f"expected a plain file name (no path separators, not starting with '.', "
-                                         f"at most 200 bytes), got {stem[:80]!r}{'...' if len(stem) > 80 else ''}")
-    _check_directory(out)
-
-
-def _check_directory(*dirs: Path) -> None:
-    """Each of ``dirs`` is, or is made here, a directory a file can be written into; else one line at ``--out``.
-
-    Made and probed before any work, so no render is lost to an unwritable
-    destination (a file in the way, a dangling link, a read-only or virtual
-    file system, a link loop). All are looked at before any is made.
-    """
-    import tempfile
-
-    for out in dirs:
-        probe = out
-        while not (probe.exists() or probe.is_symlink()) and probe != probe.parent:
-            probe = probe.parent
-        if probe.exists() and not probe.is_dir():
-            raise InputError(None, "--out", f"{probe} is not a directory")
-        if probe.is_symlink() and not probe.exists():
-            raise InputError(None, "--out", f"{probe} is a broken symbolic link (or a loop of links)")
-    for out in dirs:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            with tempfile.NamedTemporaryFile(dir=out, prefix=".write-probe-"):
-                pass
-        except OSError as e:
-            why = "not writable" if isinstance(e, PermissionError) or e.errno == 30 else (e.strerror or str(e)).lower()
-            raise InputError(None, "--out", f"{out} cannot hold the outputs: {why}") from None
-
-
-def _set_threads(n: int | None) -> None:
-    if n is None:
-        return
-    cores = os.cpu_count() or 1
-    if not 1 <= n <= 4 * cores:
-        raise InputError(None, "--threads", f"must be in [1, {4 * cores}] (4 x the {cores} cores), got {n}")
-    import numba
-    import torch
-
-    os.environ["REUSE_TORCH_TRACE_THREADS"] = str(n)
-    torch.set_num_threads(n)
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-
-
 def cmd_render(args: argparse.Namespace) -> int:
     from .integrators.base import Method
-    from .io import nonfinite_counts, save_image
+    from .io import check_destination, nonfinite_counts, save_image
     from .progress import Progress
     from .provenance import git_revision
-    from .resources import check_memory, check_work
+    from .resources import check_memory, check_work, set_threads
     from .scene import get_scene
     from .tracer import Tracer
 
     method: Method = args.method_obj
     if args.seed < 0:
         raise InputError(None, "--seed", f"must be >= 0, got {args.seed}")
-    _set_threads(args.threads)
+    set_threads(args.threads)
     try:
         params = method.params(args.param_values)
         method.check_inputs(params)
@@ -328,7 +278,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     reference = _read_reference(args.reference, scene) if args.reference else None
     stem = args.name or f"{scene.name}_{method.name}_{method.stem(params)}_s{args.seed}"
     out = Path(args.out) / stem
-    _check_output(out.parent, stem)
+    check_destination(out.parent, stem)
     t0 = time.perf_counter()
     with Progress(f"{method.name} {scene.camera.width}x{scene.camera.height}", enabled=not args.quiet) as progress:
         render = method.render(scene, Tracer(scene), args.seed, params, progress)
@@ -391,16 +341,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     import signal
 
     from .harness import load_config, run_experiment, write_report
+    from .io import check_directories
+    from .resources import set_threads
     from .harness.config import check_resources
     from .plugins import load_plugins
 
     load_plugins(args.plugin)
-    _set_threads(args.threads)
+    set_threads(args.threads)
     exp = load_config(args.config, quick=args.quick, allow_large=args.yes).with_executor(args.executor, args.workers)
     check_resources(exp, args.yes)
     for note in exp.notes:
         print(f"reuse-torch: note: {note}", file=sys.stderr)
-    _check_directory(Path(args.out) / exp.name / "runs", Path(args.out) / "cache" / "reference")
+    check_directories(Path(args.out) / exp.name / "runs", Path(args.out) / "cache" / "reference")
 
     def on_term(signum, frame):  # SIGTERM stops like Ctrl-C: finished runs stay, a rerun resumes
         raise KeyboardInterrupt

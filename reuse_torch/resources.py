@@ -60,3 +60,18 @@ def check_memory(need: int, what: str, source: str | Path | None, field: str | N
         raise InputError(source, field, f"{what} needs about {gigabytes(total)} of memory{per}, "
                                         f"{gigabytes(have)} is available; lower the resolution or rates, "
                                         "or pass --yes to try anyway")
+
+
+def set_threads(n: int | None) -> None:
+    """Use ``n`` compute threads (Embree tracing, numba, torch); None: all cores. At most 4x the cores."""
+    if n is None:
+        return
+    cores = os.cpu_count() or 1
+    if not 1 <= n <= 4 * cores:
+        raise InputError(None, "--threads", f"must be in [1, {4 * cores}] (4 x the {cores} cores), got {n}")
+    import numba
+    import torch
+
+    os.environ["REUSE_TORCH_TRACE_THREADS"] = str(n)
+    torch.set_num_threads(n)
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
