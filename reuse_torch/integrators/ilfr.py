@@ -124,7 +124,8 @@ def sample_indirect(
         d2 = cosine_hemisphere(rng.uniform(key, sid, 2, 2), n)
         o2 = tracer.offset_origin(x, n, prim.prim[idx])
         sec = tracer.intersect(o2, d2)
-        stays = sec.mask & (scene.albedo()[sec.prim.clamp_min(0)].amax(1) > 0) if drop_black else sec.mask
+        stays = sec.mask & torch.from_numpy(scene.reflecting_faces()[sec.prim.clamp_min(0).numpy()]) if drop_black \
+            else sec.mask
         escaped += int((~stays).sum())
         keep = torch.nonzero(stays).flatten()
         sec, o2, d2, x, n, rho_o, pix, sid, t_cam = (sec.select(keep), o2[keep], d2[keep], x[keep], n[keep],

@@ -136,8 +136,7 @@ def scene_band(scene: Scene, hit, eps: float, query: str) -> tuple[np.ndarray, n
     """
     cast = hit.mask.numpy().copy()
     if query == "scene":
-        lit = scene._cached("reflecting_faces", lambda: scene.albedo().numpy().max(1) > 0)
-        cast &= lit[np.clip(hit.prim.numpy(), 0, None)]
+        cast &= scene.reflecting_faces()[np.clip(hit.prim.numpy(), 0, None)]
     t = np.where(cast, hit.t.numpy(), np.inf)
     return cast, depth_band(t, eps, mode=query)
 

@@ -266,6 +266,10 @@ class Scene:
             return torch.from_numpy(n / np.linalg.norm(n, axis=1, keepdims=True))
         return self._cached("normals", f)
 
+    def reflecting_faces(self) -> np.ndarray:
+        """[F] bool: the triangle reflects light (albedo > 0 in some channel); black ones only absorb (or emit)."""
+        return self._cached("reflecting_faces", lambda: self.albedo().numpy().max(1) > 0)
+
     def face_scale(self) -> torch.Tensor:
         """[F] magnitude of each triangle: its largest |vertex coordinate|, float64.
 
