@@ -13,6 +13,7 @@ resolution: [128, 128]
 seeds: 16
 reference: {method: path, spp: 4096, seed: 1000}
 metrics: [rmse_indirect, relmse_indirect, rmse, relmse]
+executor: {type: local, workers: 1}   # serial runs: the claim is at equal time, and two runs sharing 2 cores time each other
 runs:
   - method: aaf
     mode: fixed
