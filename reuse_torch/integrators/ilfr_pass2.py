@@ -33,6 +33,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import torch
 
@@ -288,7 +289,7 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
     fold_kernel(bvh, block.orig, block.dirs, block.cast, block.band, block.rho, n, M > 0,
                 np.ascontiguousarray(psi, np.float64), np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64),
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
-                terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits)
+                terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits, numba.get_num_threads())
     return terms, n_support, n_unsup, int(n_hits.sum()), None
 
 

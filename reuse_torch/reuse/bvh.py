@@ -22,7 +22,7 @@ from numba import njit, prange
 
 from .buffers import as_f64, assemble_rows, next_pow2
 
-LEAF_SIZE = 16
+LEAF_SIZE = 16  # of 2-32, best at 256x256 (8 is 5 % faster at 128x128, 15 % slower at 256x256)
 #: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
 BATCH_RAYS = 65536
 #: rays per parallel work item: buffers are allocated once per chunk, not per ray
@@ -228,15 +228,18 @@ def _safe_inv(d):
 
 
 @njit(cache=True, inline="always")
-def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmax):
-    """Slab test of the ray x + t w, 0 <= t <= tmax, against node's box; oi* = x * (1 / w)."""
+def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
+    """Slab test of the ray x + t w, max(tmin, 0) <= t <= tmax, against node's box; oi* = x * (1 / w).
+
+    The lower end prunes the boxes in front of pass 2's scene-guided band (README, Method M6.7).
+    """
     t0, t1 = lo[node, 0] * ix - oix, hi[node, 0] * ix - oix
     tn, tf = min(t0, t1), max(t0, t1)
     t0, t1 = lo[node, 1] * iy - oiy, hi[node, 1] * iy - oiy
     tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
     t0, t1 = lo[node, 2] * iz - oiz, hi[node, 2] * iz - oiz
     tn, tf = max(tn, min(t0, t1)), min(tf, max(t0, t1))
-    return max(tn, 0.0) <= min(tf, tmax)
+    return max(tn, tmin, 0.0) <= min(tf, tmax)
 
 
 @njit(cache=True)
@@ -262,7 +265,7 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     oix, oiy, oiz = ox * ix, oy * iy, oz * iz
     n_hits = 0
     sp = 0
-    if _box_hit(node_lo, node_hi, 0, oix, oiy, oiz, ix, iy, iz, tmax):
+    if _box_hit(node_lo, node_hi, 0, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
         stack[0] = 0
         sp = 1
     while sp > 0:
@@ -270,10 +273,10 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
         node = stack[sp]
         if left[node] >= 0:
             lc, rc = left[node], right[node]
-            if _box_hit(node_lo, node_hi, lc, oix, oiy, oiz, ix, iy, iz, tmax):
+            if _box_hit(node_lo, node_hi, lc, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
                 stack[sp] = lc
                 sp += 1
-            if _box_hit(node_lo, node_hi, rc, oix, oiy, oiz, ix, iy, iz, tmax):
+            if _box_hit(node_lo, node_hi, rc, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
                 stack[sp] = rc
                 sp += 1
             continue
