@@ -10,9 +10,9 @@ import pytest
 import torch
 from scipy.spatial import Delaunay
 
-from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments
+from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments, refit_disk_bvh
 from reuse_torch.reuse.disk_query import _F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, query_disks
-from reuse_torch.reuse.radii import compute_radii
+from reuse_torch.reuse.radii import compute_radii, knn_radii, radii_and_bvh
 
 from .oracles import _bf_covers, query_disks_bruteforce
 from .synthetic import cornell_like_points, cornell_like_samples, cosine_directions
@@ -84,6 +84,25 @@ def test_cornell_like_matches_bruteforce(seed):
     fast, slow = query_both(h, n, r, x, cosine_directions(nx, rng), eps)
     assert_same(fast, slow)
     assert fast.supported.mean() > 0.9
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_refit_bvh_answers_like_a_fresh_build(seed):
+    """The shrink step's BVH refit to the final radii (radii_and_bvh) gives the brute force's answers."""
+    eps = 1e-3
+    h, n, o = cornell_like_samples(400, seed)
+    r, bvh = radii_and_bvh(h, n, o, eps)
+    assert (r < np.maximum(knn_radii(h, n), eps)).any()  # the shrink step changed radii, so the refit matters
+    np.testing.assert_array_equal(bvh.radii, r[bvh.disk_index])
+    rng = np.random.default_rng(seed + 20)
+    x, nx = cornell_like_points(2000, rng, eps)
+    w = cosine_directions(nx, rng)
+    assert_same(query_disks(bvh, x, w, eps), query_disks_bruteforce(h, n, r, x, w, eps))
+    # a refit to much larger radii must still find every hit (the boxes grow)
+    big = refit_disk_bvh(bvh, 3.0 * r)
+    assert_same(query_disks(big, x, w, eps), query_disks_bruteforce(h, n, 3.0 * r, x, w, eps))
+    with pytest.raises(ValueError, match="radii"):
+        refit_disk_bvh(bvh, r[:-1])
 
 
 def test_layers_of_tilted_disks_match_bruteforce_and_sum_to_one():

@@ -214,6 +214,47 @@ def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskB
                    np.ascontiguousarray(r[order]), order.astype(np.int64))
 
 
+@njit(cache=True)
+def _refit(node_lo, node_hi, left, right, start, count, lo, hi):
+    """Node boxes from the slot boxes lo, hi [M, 3], children before parents (a child's index exceeds its parent's)."""
+    for node in range(node_lo.shape[0] - 1, -1, -1):
+        for a in range(3):
+            node_lo[node, a] = np.inf
+            node_hi[node, a] = -np.inf
+        if left[node] < 0:
+            for slot in range(start[node], start[node] + count[node]):
+                for a in range(3):
+                    node_lo[node, a] = min(node_lo[node, a], lo[slot, a])
+                    node_hi[node, a] = max(node_hi[node, a], hi[slot, a])
+            continue
+        for child in (left[node], right[node]):
+            for a in range(3):
+                node_lo[node, a] = min(node_lo[node, a], node_lo[child, a])
+                node_hi[node, a] = max(node_hi[node, a], node_hi[child, a])
+
+
+def refit_disk_bvh(bvh: DiskBVH, radii) -> DiskBVH:
+    """``bvh`` with new radii [M] (caller's disk order): same tree, boxes recomputed bottom-up.
+
+    The boxes are the ones a fresh :func:`build_disk_bvh` would give, so every
+    query returns the same hits; only the tree's split choices are those of the
+    old radii. The ILFR shrink step only lowers radii, so its BVH serves
+    pass 2 after a refit (README, Method M6, radii) instead of a second SAH build.
+    """
+    r = as_f64(radii, "radii", cols=None)
+    if r.shape[0] != bvh.num_disks:
+        raise ValueError(f"refit: {r.shape[0]} radii for a BVH of {bvh.num_disks} disks")
+    if not np.isfinite(r).all() or (r < 0).any():
+        raise ValueError("radii must be finite and >= 0")
+    if bvh.num_disks == 0:
+        return bvh
+    r_slot = np.ascontiguousarray(r[bvh.disk_index])
+    lo, hi = disk_bounds(bvh.centres, bvh.normals, r_slot)
+    node_lo, node_hi = np.empty_like(bvh.node_lo), np.empty_like(bvh.node_hi)
+    _refit(node_lo, node_hi, bvh.left, bvh.right, bvh.start, bvh.count, lo, hi)
+    return bvh._replace(node_lo=node_lo, node_hi=node_hi, radii=r_slot)
+
+
 # ----------------------------------------------------------------------------
 # Traversal: every disk crossed at tmin < t < tmax (step 1)
 # ----------------------------------------------------------------------------
