@@ -29,6 +29,25 @@ def test_fused_terms_equal_the_matrix_route_bit_for_bit(cornell_small, n, chunk)
     assert np.array_equal(mats.matrices.apply(samples.psi), fused.terms.indirect)
 
 
+def test_fused_terms_equal_the_matrix_route_with_grown_buffers(cornell_small):
+    """Disks 6x too large: rays hit dozens to hundreds of them, so the entry buffers (32 per ray at first) and the
+    fold's per-disk scratch grow mid-block; the terms must still equal the matrix route's."""
+    from reuse_torch.reuse.bvh import build_disk_bvh
+
+    scene, tracer = cornell_small
+    P = scene.camera.num_pixels
+    samples = ilfr.sample_indirect(scene, tracer, np.full(P, 8), 5)
+    base = Disks.build(samples, scene.epsilon)
+    radii = 6.0 * base.radii
+    disks = Disks(samples, radii, build_disk_bvh(samples.centre, samples.normal, radii))
+    fused = ilfr.reconstruct(scene, tracer, disks, 2, 6)
+    mats = ilfr.reconstruct(scene, tracer, disks, 2, 6, keep_matrices=True)
+    for k in ("indirect", "heuristic"):
+        assert np.array_equal(getattr(fused.terms, k), getattr(mats.terms, k)), k
+    assert np.array_equal(fused.n_support, mats.n_support)
+    assert fused.disk_hits / fused.rays > 32  # beyond the 32 entries per ray the buffers start with
+
+
 def test_no_disks_every_cast_ray_unsupported(cornell_small):
     scene, tracer = cornell_small
     P = scene.camera.num_pixels
