@@ -22,13 +22,16 @@ from .base import Sampler, Stage1, register_sampler
 class CovarianceSampler(Sampler):
     """s_p = H_p; reads ``Stage1.heuristic`` if present, else ``Stage1.matrices.heuristic()``.
 
-    ``needs`` names ``matrices`` (what the pipeline computes); a Stage1 with
-    only ``heuristic`` passes :meth:`check_inputs` too.
+    ``needs`` names ``heuristic``: the pipeline's stage-1 reconstruction folds
+    H_p per pixel without keeping the matrices (bit-identical to
+    ``matrices.heuristic()``, tests/test_pixel_fold.py), which saves the
+    unfused query and aggregation of the heuristic pass. A Stage1 with only
+    ``matrices`` passes :meth:`check_inputs` too.
     """
 
     name = "covariance"
     summary = "the seed paper's covariance heuristic H_p = sum_k (A_pk^2 - B_pk) of the stage-1 reuse matrices"
-    needs = frozenset({"matrices"})
+    needs = frozenset({"heuristic"})
 
     def check_inputs(self, stage1: Stage1) -> None:
         if stage1.heuristic is None and stage1.matrices is None:
