@@ -350,7 +350,7 @@ def test_samplers_share_one_stage_1_per_seed_without_changing_numbers(tmp_path, 
     summary = run_experiment(load_config(cfg), tmp_path, progress=False)
     assert summary.rendered == 6 and summary.failed == 0
     assert sorted(s for s, _ in calls) == [0, 1]  # once per seed, for three samplers
-    assert all(n == {"matrices", "sample_pixel", "sample_value", "mean"} for _, n in calls)
+    assert all(n == {"heuristic", "sample_pixel", "sample_value", "mean"} for _, n in calls)
     # the shared stage 1 gives the numbers each sampler gets on its own
     scene = get_scene("cornell_box", 16, 16)
     for run in expand_runs(load_config(cfg)):

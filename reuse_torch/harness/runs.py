@@ -68,12 +68,15 @@ def point_id(exp: Experiment, p: Point) -> str:
 
 
 def expand_runs(exp: Experiment) -> list[RunSpec]:
-    """Every (point, seed) of the experiment, points in config order, seeds in the given order."""
-    out = []
-    for p in exp.points:
-        pid = point_id(exp, p)
-        out += [RunSpec(f"{pid}-s{s}", pid, p, s) for s in exp.seeds]
-    return out
+    """Every (point, seed) of the experiment: seeds in the given order, and for each seed the points in config order.
+
+    Seed-major, so that a seed's points run next to each other: a drift in the
+    machine's speed over a long sweep (other jobs, thermal state) then falls on
+    every point alike instead of on the points run last, which matters to the
+    paired time comparisons of serial sweeps (README, Method M12).
+    """
+    ids = [(p, point_id(exp, p)) for p in exp.points]
+    return [RunSpec(f"{pid}-s{s}", pid, p, s) for s in exp.seeds for p, pid in ids]
 
 
 def reference_id(exp: Experiment) -> str:
