@@ -148,6 +148,21 @@ def _sah_split(lo, hi, cent, order, s, e, half_leaf, median):
     return s + best_k
 
 
+@njit(cache=True, inline="always")
+def _grow_box(node_lo, node_hi, node, lo, hi, row):
+    """Grow node's box to hold box ``row`` of (lo, hi) (a disk's, or another node's)."""
+    for a in range(3):
+        node_lo[node, a] = min(node_lo[node, a], lo[row, a])
+        node_hi[node, a] = max(node_hi[node, a], hi[row, a])
+
+
+@njit(cache=True, inline="always")
+def _empty_box(node_lo, node_hi, node):
+    for a in range(3):
+        node_lo[node, a] = np.inf
+        node_hi[node, a] = -np.inf
+
+
 @njit(cache=True)
 def _build_bvh(lo, hi, cent, leaf_size):
     """Top-down SAH split (:func:`_sah_split`). Returns node arrays and the slot order."""
@@ -170,14 +185,9 @@ def _build_bvh(lo, hi, cent, leaf_size):
     while sp > 0:
         sp -= 1
         node, s, e, depth = st_node[sp], st_s[sp], st_e[sp], st_d[sp]
-        for a in range(3):
-            node_lo[node, a] = np.inf
-            node_hi[node, a] = -np.inf
+        _empty_box(node_lo, node_hi, node)
         for i in range(s, e):
-            d = order[i]
-            for a in range(3):
-                node_lo[node, a] = min(node_lo[node, a], lo[d, a])
-                node_hi[node, a] = max(node_hi[node, a], hi[d, a])
+            _grow_box(node_lo, node_hi, node, lo, hi, order[i])
         if e - s <= leaf_size:
             start[node], count[node] = s, e - s
             continue
@@ -218,19 +228,13 @@ def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskB
 def _refit(node_lo, node_hi, left, right, start, count, lo, hi):
     """Node boxes from the slot boxes lo, hi [M, 3], children before parents (a child's index exceeds its parent's)."""
     for node in range(node_lo.shape[0] - 1, -1, -1):
-        for a in range(3):
-            node_lo[node, a] = np.inf
-            node_hi[node, a] = -np.inf
+        _empty_box(node_lo, node_hi, node)
         if left[node] < 0:
             for slot in range(start[node], start[node] + count[node]):
-                for a in range(3):
-                    node_lo[node, a] = min(node_lo[node, a], lo[slot, a])
-                    node_hi[node, a] = max(node_hi[node, a], hi[slot, a])
-            continue
-        for child in (left[node], right[node]):
-            for a in range(3):
-                node_lo[node, a] = min(node_lo[node, a], node_lo[child, a])
-                node_hi[node, a] = max(node_hi[node, a], node_hi[child, a])
+                _grow_box(node_lo, node_hi, node, lo, hi, slot)
+        else:
+            _grow_box(node_lo, node_hi, node, node_lo, node_hi, left[node])
+            _grow_box(node_lo, node_hi, node, node_lo, node_hi, right[node])
 
 
 def refit_disk_bvh(bvh: DiskBVH, radii) -> DiskBVH:
