@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 MUTANTS = {
     "psi": (("reuse_torch/integrators/ilfr.py",), "psi=psi.numpy(),", "psi=1.05 * psi.numpy(),",
             "cached sample values psi inflated by 5%"),
-    "radii2": (("reuse_torch/reuse/disks.py",), "radii = compute_radii(", "radii = 2 * compute_radii(",
-               "disk radii doubled after shrinking"),
+    "radii2": (("reuse_torch/reuse/radii.py",), "return r, refit_disk_bvh(bvh, r)",
+               "return 2 * r, refit_disk_bvh(bvh, 2 * r)", "disk radii doubled after shrinking"),
     "k48": (("reuse_torch/reuse/radii.py",), "K_NEIGHBOURS = 12", "K_NEIGHBOURS = 48",
             "48 nearest neighbours for the radii instead of 12"),
     "weights": (("reuse_torch/reuse/disk_query.py", "reuse_torch/reuse/pixel_fold.py"), "(1.0 - sd[i, _F]) / total", "1.0 / total",

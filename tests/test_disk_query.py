@@ -11,7 +11,8 @@ import torch
 from scipy.spatial import Delaunay
 
 from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments, refit_disk_bvh
-from reuse_torch.reuse.disk_query import _F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, query_disks
+from reuse_torch.reuse.disk_query import (_F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, _first_conflict, _one_plane,
+                                          query_disks)
 from reuse_torch.reuse.radii import compute_radii, knn_radii, radii_and_bvh
 
 from .oracles import _bf_covers, query_disks_bruteforce
@@ -318,6 +319,40 @@ def test_coverage_predicate_matches_polygon_hull():
         assert _covers(0, m, sd, *x, *w, np.empty(3), np.empty(3)) == expected
         checked[expected] += 1
     assert min(checked.values()) > 50
+
+
+def near_plane_hits(rng, n, tilt, offset, spread, scale):
+    """``sd`` [n, 8] of n disks of radii 0.05-0.1 near the plane z = 0 (centres within ``spread``), all times
+    ``scale``; normals tilted by up to ``tilt`` radians, centres off the plane by up to ``offset`` x radius:
+    near the coplanar clause's threshold."""
+    sd = np.zeros((n, 8))
+    r = rng.uniform(0.05, 0.1, n) * scale
+    sd[:, :2] = rng.uniform(-1, 1, (n, 2)) * spread * scale
+    sd[:, 2] = rng.uniform(-1, 1, n) * offset * r
+    th, ph = rng.uniform(0, tilt, n), rng.uniform(0, 2 * np.pi, n)
+    sd[:, _N:_N + 3] = np.column_stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+    sd[:, _R], sd[:, _F] = r, rng.uniform(0, 1, n)
+    return sd
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e6])
+def test_one_plane_shortcut_only_where_no_pair_conflicts(scale):
+    """Step 3's O(n) shortcut (`_one_plane`) is conservative: where it fires, the O(n^2) definition finds no
+    conflict either; and it fires on the hit sets of one flat wall (disks around one point), its use."""
+    rng = np.random.default_rng(5)
+    fired, tried = np.zeros((3, 2), int), np.zeros((3, 2), int)
+    for trial in range(6000):
+        tilt_i, spread_i = trial % 3, trial // 3 % 2
+        offset = (0.0, 0.3, 0.6, 1.2)[trial // 6 % 4]
+        n = 2 + trial % 15
+        sd = near_plane_hits(rng, n, (0.0, 0.02, 0.3)[tilt_i], offset, (0.1, 1.0)[spread_i], scale)
+        back = rng.random(n) < 0.2
+        if _one_plane(0, n, sd):
+            assert _first_conflict(0, n, sd, back) == n, (tilt_i, offset, n)
+            fired[tilt_i, spread_i] += offset == 0.0
+        tried[tilt_i, spread_i] += offset == 0.0
+    # coplanar centres within about a radius of each other, normals equal or tilted by 0.02 rad: it fires
+    assert fired[0, 0] == tried[0, 0] and fired[1, 0] >= 0.9 * tried[1, 0], (fired, tried)
 
 
 # ----------------------------------------------------------------------------

@@ -161,9 +161,46 @@ def _conflict(sd, a, b, back_a, back_b):
     return not (c_a <= CONFLICT_EPS and c_b <= CONFLICT_EPS)
 
 
+#: relative rounding slack of `_one_plane` (a few hundred ulps of the largest coordinate; README, Method M6.4)
+_PLANE_SLACK = 1e-13
+
+
+@njit(cache=True)
+def _one_plane(first, nk, sd):
+    """Step 3, conservatively in O(n): do all pairs of sorted hits first..nk-1 pass the coplanar clause?
+
+    For a pair (a, b) with d = h_b - h_a and f the normal of hit ``first``,
+    |n_a . d| <= |n_f . d| + |n_a - n_f| |d| <= (max - min of n_f . h) + 2 max|n_k - n_f| max|h_k - h_f|.
+    If that bound, plus rounding slack, lies below the smallest radius, every
+    pair's coplanar clause holds in `_conflict` too, so no pair conflicts: the
+    O(n^2) loop would return nk. Almost every scene-banded ray hits one plane.
+    """
+    fx, fy, fz = sd[first, _N], sd[first, _N + 1], sd[first, _N + 2]
+    gx, gy, gz = sd[first, _C], sd[first, _C + 1], sd[first, _C + 2]
+    lo = hi = fx * gx + fy * gy + fz * gz
+    r_min, dev2, ext2, mag = sd[first, _R], 0.0, 0.0, 0.0
+    for k in range(first, nk):
+        p = fx * sd[k, _C] + fy * sd[k, _C + 1] + fz * sd[k, _C + 2]
+        lo, hi, r_min = min(lo, p), max(hi, p), min(r_min, sd[k, _R])
+        ax, ay, az = sd[k, _N] - fx, sd[k, _N + 1] - fy, sd[k, _N + 2] - fz
+        bx, by, bz = sd[k, _C] - gx, sd[k, _C + 1] - gy, sd[k, _C + 2] - gz
+        dev2, ext2 = max(dev2, ax * ax + ay * ay + az * az), max(ext2, bx * bx + by * by + bz * bz)
+        mag = max(mag, abs(sd[k, _C]), abs(sd[k, _C + 1]), abs(sd[k, _C + 2]))
+    bound = (hi - lo) + 2.0 * math.sqrt(dev2 * ext2) * (1.0 + _PLANE_SLACK) + _PLANE_SLACK * mag
+    return bound < r_min
+
+
 @njit(cache=True)
 def _surface_end(first, nk, sd, sback):
     """Step 3: end (exclusive) of the surface that starts at sorted position ``first``."""
+    if _one_plane(first, nk, sd):
+        return nk
+    return _first_conflict(first, nk, sd, sback)
+
+
+@njit(cache=True)
+def _first_conflict(first, nk, sd, sback):
+    """Step 3 by its definition: the first sorted hit b > first that conflicts with one of first..b-1 (else nk)."""
     for b in range(first + 1, nk):
         for a in range(first, b):
             if _conflict(sd, a, b, sback[a], sback[b]):
