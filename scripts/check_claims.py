@@ -197,19 +197,32 @@ def fig4(ev):
     return lines, combine(verdicts)
 
 
+#: the paper's Fig. 5 order after covariance: geometric < contrast < entropy < SURE (= uniform)
+FIG5_ORDER = ("geometric", "contrast", "entropy", "sure")
+
+
 def fig5(ev):
+    """Covariance lowest, then the paper's order of the baselines: each step of it paired over seeds, at each of
+    the paper's two baseline settings (text: M_1 = 16; caption: M_1 = 1, pooled); SURE against uniform reported."""
     cov = ev.find(method="adaptive", sampler="covariance")
-    others = {"uniform": ev.find(method="ilfr")}
-    for s in ("geometric", "contrast", "entropy", "sure"):
-        for m1 in (16, 1):  # the paper's text (M_1 = 16) and its caption (M_1 = 1, pooled)
+    uniform = ev.find(method="ilfr")
+    others, by_m1 = {"uniform": uniform}, {}
+    for m1 in (16, 1):
+        for s in FIG5_ORDER:
             try:
-                others[f"{s} (M_1 = {m1})"] = ev.find(method="adaptive", sampler=s, m1=m1)
+                others[f"{s} (M_1 = {m1})"] = by_m1.setdefault(m1, {})[s] = ev.find(method="adaptive", sampler=s,
+                                                                                    m1=m1)
             except KeyError:
                 pass
     subs = [lower(cov, p, f"covariance vs {name}") for name, p in others.items()]
+    steps = [lower(pts[a], pts[b], f"{a} vs {b} (M_1 = {m1})") for m1, pts in by_m1.items()
+             for a, b in zip(FIG5_ORDER, FIG5_ORDER[1:]) if a in pts and b in pts]
     order = sorted({"covariance": cov, **others}.items(), key=lambda kv: np.mean(list(mse(kv[1]).values())))
-    lines = [s for s, _ in subs] + ["order by mean MSE: " + " < ".join(k for k, _ in order)]
-    return lines, combine([v for _, v in subs])
+    lines = [s for s, _ in subs] + [f"the paper's order: {s}" for s, _ in steps]
+    lines += [f"SURE = uniform (the paper): {lower(pts['sure'], uniform, f'sure (M_1 = {m1}) vs uniform')[0]}"
+              for m1, pts in by_m1.items() if "sure" in pts]
+    lines.append("order by mean MSE: " + " < ".join(k for k, _ in order))
+    return lines, combine([v for _, v in subs + steps])
 
 
 def fig6(ev):

@@ -70,3 +70,56 @@ def test_missing_images_leave_the_csv_subclaims(claims, tmp_path):
     measured, outcome = claims.check("fig3_uniform_vs_adaptive", exp)
     assert outcome == "held", measured  # the two MSE sub-claims hold; the image ones are left out
     assert any("runs/*.exr" in m for m in measured) and not any("variance adaptive" in m for m in measured)
+
+
+def fig5_folder(root: Path, mse: dict[tuple[str, str], float], seeds: int = 12) -> Path:
+    """A fig5-like results.csv (no images): per (sampler, m1) point a per-seed indirect MSE of mse[...] x (1 + shared
+    seed noise of 5 %) x (1 + own noise of 0.3 %), so paired differences of 1 % and more are resolved."""
+    exp = root / "fig5_samplers_quick"
+    exp.mkdir(parents=True)
+    columns = [*COLUMNS, "m1"]
+    rows = []
+    for k, ((sampler, m1), level) in enumerate(mse.items()):
+        method, pid = ("ilfr", "uniform") if sampler == "uniform" else ("adaptive", f"{sampler}-{m1}")
+        for s in range(seeds):
+            shared = np.random.default_rng(s).normal(0, 0.05)
+            own = np.random.default_rng(1000 * k + s).normal(0, 0.003)
+            err = float(np.sqrt(level * (1 + shared) * (1 + own)))
+            rows.append({"experiment": exp.name, "method": method, "sampler": "" if sampler == "uniform" else sampler,
+                         "seed": s, "mp": 8 if sampler == "uniform" else "", "n": 512, "m1": m1, "samples_spent": 1,
+                         "time_s": 1.0, "rmse": err, "rmse_indirect": err, "status": "ok", "run_id": f"{pid}-s{s}",
+                         "point_id": pid})
+    with open(exp / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, columns)
+        w.writeheader()
+        w.writerows(rows)
+    return exp
+
+
+def paper_order(swap: tuple[str, str] | None = None) -> dict[tuple[str, str], float]:
+    """MSE levels in the paper's Fig. 5 order (covariance < geometric < contrast < entropy < SURE), 3 % apart, at
+    both baseline settings; ``swap`` exchanges two baselines' levels at M_1 = 16."""
+    level = {"covariance": 1.0, "geometric": 1.03, "contrast": 1.06, "entropy": 1.09, "sure": 1.12, "uniform": 1.125}
+    if swap:
+        a, b = swap
+        level = {**level, a: level[b], b: level[a]}
+    out = {("covariance", "1"): 1.0, ("uniform", ""): level["uniform"]}
+    for m1 in ("16", "1"):
+        for s in ("geometric", "contrast", "entropy", "sure"):
+            out[(s, m1)] = level[s] if m1 == "16" else paper_order()[(s, "16")] if swap else level[s]
+    return out
+
+
+def test_fig5_checks_every_step_of_the_papers_order(claims, tmp_path):
+    measured, outcome = claims.check("fig5_samplers", fig5_folder(tmp_path, paper_order()))
+    assert outcome == "held", measured
+    steps = [m for m in measured if m.startswith("the paper's order")]
+    assert len(steps) == 6 and all("z = +" in m for m in steps), steps  # 3 steps x 2 settings, each resolved
+
+
+def test_fig5_a_reversed_step_is_not_held(claims, tmp_path):
+    """Geometric and contrast exchanged at M_1 = 16: covariance is still lowest, that step of the order fails."""
+    measured, outcome = claims.check("fig5_samplers", fig5_folder(tmp_path, paper_order(swap=("geometric", "contrast"))))
+    assert outcome == "partly held", measured
+    step = next(m for m in measured if m.startswith("the paper's order: geometric vs contrast (M_1 = 16)"))
+    assert "z = -" in step, step
