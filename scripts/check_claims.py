@@ -35,7 +35,6 @@ PAPER = {
                                 "H_p map resembles the variance map",
     "fig3_paper_regime": "as Fig. 3, at the paper's N / (P M_p) (512x512, N = 512)",
     "fig4_m1_sweep": "time grows with M_1; variance not monotone in M_1, differences small; M_1 = 1 chosen",
-    "fig4_time": "time grows with M_1",
     "fig5_samplers": "RMSE: covariance < geometric < contrast < entropy < SURE = uniform",
     "fig5_paper_regime": "as Fig. 5, at the paper's N / (P M_p) (512x512, N = 512)",
     "fig6_recursive": "adaptive alone lowest RMSE; recursive filtering lowers variance but adds bias",
@@ -174,11 +173,6 @@ def time_slope(ev) -> tuple[list, Estimate]:
     m1 = np.array([int(p.row["m1"]) for p in ps], float)
     times = np.stack([[p.metric("time_s")[s] for p in ps] for s in sorted(ps[0].rows)])  # [S, K]
     return ps, jackknife(lambda t: float(np.polyfit(m1, t.mean(axis=0), 1)[0]), times)
-
-
-def fig4_time(ev):
-    _, slope = time_slope(ev)
-    return [f"time slope over M_1: {slope.text('.3g')} s per unit M_1 (serial, quiet machine)"], verdict(slope.z)
 
 
 def fig4(ev):
@@ -328,7 +322,6 @@ CLAIMS = {
     "fig3_uniform_vs_adaptive": ("Fig. 3: adaptive below uniform at equal samples (M = 4) and equal time (M = 5)", fig3),
     "fig3_paper_regime": ("Fig. 3 at the paper's rays per disk per pixel (N = 32 at 128x128)", fig3),
     "fig4_m1_sweep": ("Fig. 4: time grows with M_1; error differs little", fig4),
-    "fig4_time": ("Fig. 4's time part, serial on a quiet machine: time grows with M_1", fig4_time),
     "fig5_samplers": ("Fig. 5: covariance sampler lowest error at equal budget", fig5),
     "fig5_paper_regime": ("Fig. 5 at the paper's rays per disk per pixel (N = 32 at 128x128)", fig5),
     "fig6_recursive": ("Fig. 6: adaptive alone lowest error; recursive filtering smooths but adds bias", fig6),
