@@ -167,16 +167,11 @@ def fig3(ev):
     return lines, combine([v for _, v in subs])
 
 
-def time_slope(ev) -> tuple[list, Estimate]:
-    """The M_1 points in order, and the slope of their mean run time over M_1 (jackknifed over seeds)."""
+def fig4(ev):
     ps = sorted(ev.points.values(), key=lambda p: int(p.row["m1"]))
     m1 = np.array([int(p.row["m1"]) for p in ps], float)
     times = np.stack([[p.metric("time_s")[s] for p in ps] for s in sorted(ps[0].rows)])  # [S, K]
-    return ps, jackknife(lambda t: float(np.polyfit(m1, t.mean(axis=0), 1)[0]), times)
-
-
-def fig4(ev):
-    ps, slope = time_slope(ev)
+    slope = jackknife(lambda t: float(np.polyfit(m1, t.mean(axis=0), 1)[0]), times)
     lines = [f"time slope over M_1: {slope.text('.3g')} s per unit M_1"]
     verdicts = [verdict(slope.z)]
     base = ps[0]
@@ -200,14 +195,14 @@ def fig5(ev):
     the paper's two baseline settings (text: M_1 = 16; caption: M_1 = 1, pooled); SURE against uniform reported."""
     cov = ev.find(method="adaptive", sampler="covariance")
     uniform = ev.find(method="ilfr")
-    others, by_m1 = {"uniform": uniform}, {}
-    for m1 in (16, 1):
+    by_m1 = {m1: {} for m1 in (16, 1)}  # {M_1: {sampler: point}}
+    for m1, pts in by_m1.items():
         for s in FIG5_ORDER:
             try:
-                others[f"{s} (M_1 = {m1})"] = by_m1.setdefault(m1, {})[s] = ev.find(method="adaptive", sampler=s,
-                                                                                    m1=m1)
+                pts[s] = ev.find(method="adaptive", sampler=s, m1=m1)
             except KeyError:
                 pass
+    others = {"uniform": uniform, **{f"{s} (M_1 = {m1})": p for m1, pts in by_m1.items() for s, p in pts.items()}}
     subs = [lower(cov, p, f"covariance vs {name}") for name, p in others.items()]
     steps = [lower(pts[a], pts[b], f"{a} vs {b} (M_1 = {m1})") for m1, pts in by_m1.items()
              for a, b in zip(FIG5_ORDER, FIG5_ORDER[1:]) if a in pts and b in pts]

@@ -99,15 +99,10 @@ def fig5_folder(root: Path, mse: dict[tuple[str, str], float], seeds: int = 12) 
 def paper_order(swap: tuple[str, str] | None = None) -> dict[tuple[str, str], float]:
     """MSE levels in the paper's Fig. 5 order (covariance < geometric < contrast < entropy < SURE), 3 % apart, at
     both baseline settings; ``swap`` exchanges two baselines' levels at M_1 = 16."""
-    level = {"covariance": 1.0, "geometric": 1.03, "contrast": 1.06, "entropy": 1.09, "sure": 1.12, "uniform": 1.125}
-    if swap:
-        a, b = swap
-        level = {**level, a: level[b], b: level[a]}
-    out = {("covariance", "1"): 1.0, ("uniform", ""): level["uniform"]}
-    for m1 in ("16", "1"):
-        for s in ("geometric", "contrast", "entropy", "sure"):
-            out[(s, m1)] = level[s] if m1 == "16" else paper_order()[(s, "16")] if swap else level[s]
-    return out
+    level = {"geometric": 1.03, "contrast": 1.06, "entropy": 1.09, "sure": 1.12}
+    swapped = {**level, swap[0]: level[swap[1]], swap[1]: level[swap[0]]} if swap else level
+    return {("covariance", "1"): 1.0, ("uniform", ""): 1.125, **{(s, "16"): v for s, v in swapped.items()},
+            **{(s, "1"): v for s, v in level.items()}}
 
 
 def test_fig5_checks_every_step_of_the_papers_order(claims, tmp_path):
