@@ -65,3 +65,40 @@ def test_numpy_camera_rays_equal_the_torch_ones(cornell_small):
     o, d = cam.rays_numpy(pix, jit)
     o_t, d_t = cam.generate_rays(torch.from_numpy(pix), torch.from_numpy(jit))
     assert np.array_equal(o, o_t.numpy()) and np.abs(d - d_t.numpy()).max() < 1e-15
+
+
+@pytest.mark.parametrize("num_disks", [1, 2, 2047, 2048, 2049, 1 << 22, (1 << 22) + 1, 1 << 33])
+def test_sort_disks_equals_numpy_sort(num_disks):
+    """The fold's radix sort (one to four passes of 11 bits) against np.sort, above and below its numpy fallback."""
+    from reuse_torch.reuse.pixel_fold import RADIX_MIN, _sort_disks
+
+    rs = np.random.default_rng(num_disks % 1000)
+    for n in (0, 1, RADIX_MIN - 1, RADIX_MIN, 5000):
+        n = min(n, num_disks)
+        keys = rs.choice(num_disks, n, replace=False) if num_disks < 1 << 24 else np.unique(rs.integers(0, num_disks, n))
+        keys = rs.permutation(np.concatenate([keys, [num_disks - 1]]) if n and num_disks - 1 not in keys else keys)
+        out = np.full(len(keys) + 3, -7, np.int64)
+        _sort_disks(keys.astype(np.int64).copy(), len(keys), out, num_disks)
+        assert np.array_equal(out[: len(keys)], np.sort(keys)) and (out[len(keys):] == -7).all()
+
+
+def test_coherent_order_is_a_stable_permutation_of_the_cast_rays_by_cell():
+    """Every cast ray once, none of the others; rays in one cell keep their order; cells follow Morton order."""
+    from reuse_torch.reuse.pixel_fold import coherent_order
+
+    rs = np.random.default_rng(4)
+    R = 4000
+    orig, dirs = rs.uniform(-1, 1, (R, 3)), rs.normal(size=(R, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    band = np.stack([np.full(R, 0.1), rs.uniform(0.2, 2.0, R)], 1)
+    band[::9, 1] = np.inf  # an open band: the ray's point is x + t_min w
+    cast = rs.uniform(size=R) < 0.8
+    order = coherent_order(orig, dirs, band, cast, 2)
+    assert np.array_equal(np.sort(order), np.flatnonzero(cast))
+    t = np.where(np.isfinite(band[:, 1]), band.mean(1), band[:, 0])
+    pts = (orig + t[:, None] * dirs)[cast]
+    lo, hi = pts.min(0), pts.max(0)
+    cell = np.clip(((pts - lo) / (hi - lo) * 4).astype(int), 0, 3)
+    key = sum(((cell[:, a] >> b) & 1) << (3 * b + a) for a in range(3) for b in range(2))
+    expected = np.flatnonzero(cast)[np.argsort(key, kind="stable")]
+    assert np.array_equal(order, expected)

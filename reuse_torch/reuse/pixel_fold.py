@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..numba_math import luminance3
-from .bvh import collect_hits, hit_buffer
+from .bvh import CHUNK, collect_hits, hit_buffer
 from .disk_query import _F, HIT_CAP, NUM_COUNTERS, SMALL_SURFACE_LIMIT, _select_surface, _sorted_hits
 
 
@@ -92,18 +92,63 @@ class _FoldScratch(NamedTuple):
 
     ``slot_of`` [M] int32 maps a disk to its row of ``acc`` (-1: not seen in
     this pixel; reset after each pixel); ``acc`` [E, 7] holds the per-disk
-    sums (A rgb, B rgb, B^Y) and ``distinct`` [E] the disks in first-seen order.
+    sums (A rgb, B rgb, B^Y), ``distinct`` [E] the disks in first-seen order
+    and ``sorted_`` [E] the same disks sorted (:func:`_sort_disks`).
     """
 
     slot_of: np.ndarray
     acc: np.ndarray
     distinct: np.ndarray
+    sorted_: np.ndarray
 
 
 @njit(cache=True)
 def _fold_scratch(slot_of, n_entries):
     """A :class:`_FoldScratch` over ``slot_of`` (all -1) with room for ``n_entries`` distinct disks."""
-    return _FoldScratch(slot_of, np.empty((n_entries, 7)), np.empty(n_entries, np.int64))
+    return _FoldScratch(slot_of, np.empty((n_entries, 7)), np.empty(n_entries, np.int64),
+                        np.empty(n_entries, np.int64))
+
+
+#: digit width of the radix sort of a pixel's disks
+RADIX_BITS = 11
+#: below this many disks a pixel's disks are sorted by numpy's sort (the radix sort's counts would dominate)
+RADIX_MIN = 512
+
+
+@njit(cache=True)
+def _sort_disks(keys, n, out, num_disks):
+    """``out[:n]`` = the n distinct disk indices keys[:n] (each in [0, num_disks)) in ascending order; keys is scratch.
+
+    A least-significant-digit radix sort, ceil(log2(M) / RADIX_BITS) passes
+    (two below 4 M disks): at N = 512 a pixel has ~5 000 distinct disks,
+    which it sorts about 10x faster than a comparison sort. Distinct keys
+    have one sorted order, so the algorithm never changes an answer.
+    """
+    if n < RADIX_MIN:
+        out[:n] = np.sort(keys[:n])
+        return
+    n_bits = 1
+    while (1 << n_bits) < num_disks:
+        n_bits += 1
+    passes = (n_bits + RADIX_BITS - 1) // RADIX_BITS
+    mask = (1 << RADIX_BITS) - 1
+    count = np.empty(mask + 2, np.int64)
+    src, dst = keys, out
+    if passes % 2 == 0:  # the last pass must write into out
+        out[:n] = keys[:n]
+        src, dst = out, keys
+    for q in range(passes):
+        shift = q * RADIX_BITS
+        count[:] = 0
+        for i in range(n):
+            count[((src[i] >> shift) & mask) + 1] += 1
+        for d in range(mask + 1):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = (src[i] >> shift) & mask
+            dst[count[d]] = src[i]
+            count[d] += 1
+        src, dst = dst, src
 
 
 @njit(cache=True)
@@ -138,7 +183,8 @@ def _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heur
         acc[s, 5] += w2 * w2
         y = luminance3(w0, w1, w2)
         acc[s, 6] += y * y
-    keys = np.sort(distinct[:n_d])
+    _sort_disks(distinct, n_d, scratch.sorted_, slot_of.shape[0])
+    keys = scratch.sorted_
     acc0 = acc1 = acc2 = 0.0
     h = 0.0
     for i in range(n_d):
@@ -179,22 +225,114 @@ def _fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, scratch, indirect, h
                  ns, scratch, indirect, heuristic, V, C)
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
-                indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads=1):
-    """Query and fold the rays of B pixels (ray i of block pixel j is row j * n + i).
+#: entries a ray keeps between the query and the fold; a ray with more is queried again by the fold
+RAY_ENTRIES = 32
+#: bits per axis of the coherence key: 2^(3 ORDER_BITS) cells over the block's box of scene hits
+ORDER_BITS = 5
 
-    orig, dirs [B n, 3] float64: reconstruction rays (offset origins, unit
-    directions); band [B n, 2]: the depth band of each ray's disk hits
-    (:func:`~.disk_query.depth_band`); cast [B n] bool: rays queried against the disks (the others,
-    a camera ray that saw no lit surface or a ray that leaves the scene, are
-    supported with L~ = 0); rho [B n, 3] c_{p,i}. fb_*: the block's fallback
-    rows (ptr [B + 1], sample index, rho_o [., 3], pass-1 ray count [B]).
-    Outputs per block pixel: indirect [B, 3], heuristic [B], V, C [B, 3] (or
-    [0, 3] without s2), n_support [B], unsupported rays and disk hits [B].
-    threads: parallel work items (the numba thread count); the result does not depend on it.
+
+@njit(cache=True)
+def _spread3(v):
+    """The bits of v (< 2^10) spread to every third bit, for a Morton code."""
+    out = 0
+    for b in range(10):
+        out |= ((v >> b) & 1) << (3 * b)
+    return out
+
+
+@njit(cache=True)
+def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
+    """The cast rays (indices into [R]) in the Morton order of where they meet the disks (README, Method M6.4).
+
+    A ray's point is the middle of its depth band (its origin when the band
+    is open): x + t_mid w. The points are quantised to 2^bits cells per axis
+    of their bounding box and ordered by a stable counting sort on the
+    interleaved cell index. Rays that meet the same part of the scene then
+    run one after the other and share the BVH nodes and disks in cache; the
+    order changes only the speed, never an answer.
+    """
+    R = orig.shape[0]
+    pts = np.empty((R, 3))
+    idx = np.empty(R, np.int64)
+    m = 0
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for r in range(R):
+        if not cast[r]:
+            continue
+        t = band[r, 0] if not np.isfinite(band[r, 1]) else 0.5 * (band[r, 0] + band[r, 1])
+        for a in range(3):
+            pts[m, a] = orig[r, a] + t * dirs[r, a]
+            lo[a], hi[a] = min(lo[a], pts[m, a]), max(hi[a], pts[m, a])
+        idx[m] = r
+        m += 1
+    cells = 1 << bits
+    key = np.zeros(m, np.int64)
+    for i in range(m):
+        code = 0
+        for a in range(3):
+            ext = hi[a] - lo[a]
+            c = int((pts[i, a] - lo[a]) / ext * cells) if ext > 0.0 else 0
+            code |= _spread3(min(max(c, 0), cells - 1)) << a
+        key[i] = code
+    start = np.zeros(cells ** 3 + 1, np.int64)
+    for i in range(m):
+        start[key[i] + 1] += 1
+    for c in range(cells ** 3):
+        start[c + 1] += start[c]
+    out = np.empty(m, np.int64)
+    for i in range(m):
+        out[start[key[i]]] = idx[i]
+        start[key[i]] += 1
+    return out
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1):
+    """Steps 1-6 for the rays ``order`` [Q] (:func:`coherent_order`), each into its own row of the entry arrays.
+
+    ent_disk [R, E] int32, ent_w [R, E]: ray r's first E entries (disk, u)
+    front to back; ent_n [R]: its number of entries (-1: unsupported; more
+    than E: the fold queries it again); ray_hits [R]: its disk hits (step 1).
+    Consecutive chunks of ``order`` go to the threads in turn, so each works
+    on every part of the scene.
+    """
+    Q, E = order.shape[0], ent_disk.shape[1]
+    n_chunks = (Q + CHUNK - 1) // CHUNK
+    for t in prange(threads):
+        cap = HIT_CAP
+        scratch = _ray_scratch(cap)
+        arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
+        counters = np.zeros(NUM_COUNTERS, np.int64)
+        disk, ray, w = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
+        for c in range(t, n_chunks, threads):
+            for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
+                r = order[i]
+                while True:
+                    n_out, nh = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
+                                            dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk,
+                                            ray, w, 0)
+                    if nh <= cap:
+                        break
+                    cap = _pow2_at_least(nh)  # re-run with room for every hit, as query_disks does
+                    scratch = _ray_scratch(cap)
+                    disk, ray, w = _grown(disk, cap), _grown(ray, cap), _grown(w, cap)
+                ray_hits[r], ent_n[r] = nh, n_out
+                for e in range(min(n_out, E)):
+                    ent_disk[r, e], ent_w[r, e] = disk[e], w[e]
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w, ent_n, ray_hits, psi, s2,
+                fb_ptr, fb_idx, fb_rho, fb_count, indirect, heuristic, V, C, n_support, n_unsupported, n_hits,
+                threads=1):
+    """Fold the queried rays of B pixels (:func:`query_rays`) into their terms; arguments as :func:`fold_kernel`'s.
+
+    A pixel's entries are gathered ray by ray in ray order, as the unfused
+    route lists them; a ray with more than E entries is queried again here.
     """
     B = n_support.shape[0]
+    E = ent_disk.shape[1]
     # One work item per thread, each taking every threads-th pixel: numba's OpenMP layer hands each thread
     # a contiguous range of items, so with contiguous pixels a cheap part of the image (background, sky)
     # would leave one thread idle. Each item owns its scratch and a disk -> slot map [M], kept clean.
@@ -215,22 +353,27 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
                 if not has_disks:
                     unsup += 1
                     continue
-                while True:
+                hits_j += ray_hits[r]
+                k = ent_n[r]
+                if k < 0:
+                    unsup += 1
+                    continue
+                ns += 1
+                if k > E:  # the row holds only E of them: query the ray again, with room for all its hits
+                    cap = max(cap, _pow2_at_least(ray_hits[r]))
+                    if scratch[0].slot.shape[0] < cap:
+                        scratch = _ray_scratch(cap)
                     if n_e + cap > disk.shape[0]:
                         disk, ray, w = _grown(disk, n_e + cap), _grown(ray, n_e + cap), _grown(w, n_e + cap)
-                    n_out, nh = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                            dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk, ray,
-                                            w, n_e)
-                    if nh <= cap:
-                        break
-                    cap = _pow2_at_least(nh)  # re-run with room for every hit, as query_disks does
-                    scratch = _ray_scratch(cap)
-                hits_j += nh
-                if n_out >= 0:
-                    ns += 1
-                    n_e = n_out
-                else:
-                    unsup += 1
+                    n_e, _ = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
+                                         dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk, ray,
+                                         w, n_e)
+                    continue
+                if n_e + E > disk.shape[0]:
+                    disk, ray, w = _grown(disk, n_e + E), _grown(ray, n_e + E), _grown(w, n_e + E)
+                for e in range(k):
+                    disk[n_e], ray[n_e], w[n_e] = ent_disk[r, e], r, ent_w[r, e]
+                    n_e += 1
             n_unsupported[j], n_hits[j] = unsup, hits_j
             if ns == 0:
                 n_support[j] = fb_count[j]
@@ -240,3 +383,30 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
             if fold.acc.shape[0] < n_e:
                 fold = _fold_scratch(fold.slot_of, disk.shape[0])
             _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
+
+
+def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
+                indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads=1):
+    """Query and fold the rays of B pixels (ray i of block pixel j is row j * n + i) into their terms.
+
+    orig, dirs [B n, 3] float64: reconstruction rays (offset origins, unit
+    directions); band [B n, 2]: the depth band of each ray's disk hits
+    (:func:`~.disk_query.depth_band`); cast [B n] bool: rays queried against the disks (the others,
+    a camera ray that saw no lit surface or a ray that leaves the scene, are
+    supported with L~ = 0); rho [B n, 3] c_{p,i}. fb_*: the block's fallback
+    rows (ptr [B + 1], sample index, rho_o [., 3], pass-1 ray count [B]).
+    Outputs per block pixel: indirect [B, 3], heuristic [B], V, C [B, 3] (or
+    [0, 3] without s2), n_support [B], unsupported rays and disk hits [B].
+    threads: parallel work items (the numba thread count); the result does not depend on it.
+
+    Two parallel passes: the query of every cast ray in :func:`coherent_order`
+    (:func:`query_rays`), then the fold pixel by pixel (:func:`fold_pixels`).
+    """
+    R = orig.shape[0]
+    ent_n, ray_hits = np.zeros(R, np.int64), np.zeros(R, np.int64)
+    ent_disk, ent_w = np.empty((R, RAY_ENTRIES), np.int32), np.empty((R, RAY_ENTRIES))
+    if has_disks:
+        query_rays(bvh, orig, dirs, band, coherent_order(orig, dirs, band, cast, ORDER_BITS), ent_disk, ent_w, ent_n, ray_hits,
+                   threads)
+    fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w, ent_n, ray_hits, psi, s2,
+                fb_ptr, fb_idx, fb_rho, fb_count, indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads)
