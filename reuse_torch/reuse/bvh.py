@@ -76,6 +76,8 @@ class HitBuffer(NamedTuple):
     t: np.ndarray  # [cap] float64, distance along the ray
     f: np.ndarray  # [cap] float64, |q - h| / R
     dist: np.ndarray  # [cap] float64, |q - h|
+    z: np.ndarray  # [cap] float64, depth w.(h - x) (query step 2)
+    back: np.ndarray  # [cap] bool, back-facing: n.(h - x) >= 0 (query step 1)
 
 
 # ----------------------------------------------------------------------------
@@ -290,7 +292,8 @@ def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
 @njit(cache=True)
 def hit_buffer(cap):
     """A :class:`HitBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels)."""
-    return HitBuffer(np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap), np.empty(cap))
+    return HitBuffer(np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap), np.empty(cap),
+                     np.empty(cap), np.empty(cap, np.bool_))
 
 
 @njit(cache=True, error_model="numpy")
@@ -299,7 +302,8 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
 
     A hit is a disk slot with tmin < t < tmax and f = |q - h| / R < 1, where
     t = ((h - x).n) / (w.n) and q = x + t w; ``bvh`` is a :class:`DiskBVH`,
-    ``hits`` a :class:`HitBuffer`.
+    ``hits`` a :class:`HitBuffer`, which also gets each hit's depth and
+    facing for query step 2 (computed here from the same h - x).
     """
     node_lo, node_hi, left, right, start, count = bvh.node_lo, bvh.node_hi, bvh.left, bvh.right, bvh.start, bvh.count
     dc, dn, dr = bvh.centres, bvh.normals, bvh.radii
@@ -327,8 +331,10 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
             continue
         for slot in range(start[node], start[node] + count[node]):
             nx, ny, nz = dn[slot, 0], dn[slot, 1], dn[slot, 2]
+            hx, hy, hz = dc[slot, 0] - ox, dc[slot, 1] - oy, dc[slot, 2] - oz
             denom = wx * nx + wy * ny + wz * nz
-            t = ((dc[slot, 0] - ox) * nx + (dc[slot, 1] - oy) * ny + (dc[slot, 2] - oz) * nz) / denom
+            num = hx * nx + hy * ny + hz * nz
+            t = num / denom
             if not (t > tmin and t < tmax) or denom == 0.0:  # w.n = 0 gives t = +-inf or nan: no hit
                 continue
             qx = ox + t * wx - dc[slot, 0]
@@ -346,6 +352,8 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
                     hits.t[n_hits] = t
                     hits.f[n_hits] = f
                     hits.dist[n_hits] = dist
+                    hits.z[n_hits] = wx * hx + wy * hy + wz * hz
+                    hits.back[n_hits] = num >= 0.0
                 n_hits += 1
     return n_hits
 

@@ -276,7 +276,7 @@ def _covers(lo, hi, sd, ox, oy, oz, wx, wy, wz, arc_start, arc_width):
 
 
 @njit(cache=True)
-def _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid):
+def _sorted_hits(n_hits, hits, bvh, k_z, k_pos, sd, sback, sid):
     """Step 2: drop near back faces, sort by (z, disk index), gather into sd/sback/sid. Returns n kept.
 
     ``hits``: the ray's :class:`~reuse_torch.reuse.bvh.HitBuffer` (n_hits of
@@ -288,9 +288,7 @@ def _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sbac
     nk = 0
     for i in range(n_hits):
         slot = hit_slot[i]
-        hx, hy, hz = dc[slot, 0] - ox, dc[slot, 1] - oy, dc[slot, 2] - oz
-        back = hx * dn[slot, 0] + hy * dn[slot, 1] + hz * dn[slot, 2] >= 0.0
-        z = wx * hx + wy * hy + wz * hz
+        back, z = hits.back[i], hits.z[i]  # n.(h - x) >= 0 and w.(h - x), from step 1
         if back and z < dr[slot]:
             continue
         z_i, id_i = z, didx[slot]
@@ -373,7 +371,7 @@ def _query_kernel(bvh, orig, dirs, band, hit_cap, out_idx, out_w, out_cnt, suppo
             if n_hits > hit_cap:
                 out_cnt[r] = -1
                 continue
-            nk = _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid)
+            nk = _sorted_hits(n_hits, hits, bvh, k_z, k_pos, sd, sback, sid)
             counters[r, CULLED] = n_hits - nk
             lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters[r])
             if lo < 0:

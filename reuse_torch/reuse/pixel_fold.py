@@ -75,7 +75,7 @@ def _query_into(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, arcs, counters
         return -1, n_hits
     for q in range(NUM_COUNTERS):
         counters[q] = 0
-    nk = _sorted_hits(n_hits, hits, bvh, ox, oy, oz, wx, wy, wz, k_z, k_pos, sd, sback, sid)
+    nk = _sorted_hits(n_hits, hits, bvh, k_z, k_pos, sd, sback, sid)
     lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters)
     if lo < 0:
         return -1, n_hits
