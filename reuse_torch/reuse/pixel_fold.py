@@ -1,26 +1,33 @@
-"""The pass-2 disk query fused with the fold into per-pixel terms: one parallel pass per block of pixels.
+"""The pass-2 disk query fused with the fold into per-pixel terms: two parallel passes per block of pixels.
 
-README, Method M6 (pass 2, query steps 1-6) and Methods M2-M4 (the per-pixel
-terms). For a block of pixels with N reconstruction rays each, one numba
-kernel, parallel over pixels, runs per pixel:
+README, Method M6 (pass 2, query steps 1-6, and M6.4's "coherent order")
+and Methods M2-M4 (the per-pixel terms). For a block of pixels with N
+reconstruction rays each:
 
-1. the exact disk query of each of its rays (the very functions of
-   :mod:`reuse_torch.reuse.disk_query`: :func:`~.bvh.collect_hits`, its
-   ``_sorted_hits`` and ``_select_surface``; a ray with more hits than the
-   buffer holds is re-run with a buffer sized from its count, as there);
-2. the weights w_{p,i,k} = c_{p,i} u_{p,i,k} of its rays, grouped by disk
-   into A_{p,k}, B_{p,k} and the luminance B^Y_{p,k}, summed in the order of
-   a stable sort by disk index (the order :func:`~.matrices.aggregate_pixels`
-   sums in) through a disk -> slot map, so only the distinct disks are sorted;
-3. the reductions of :meth:`~.matrices.ReuseMatrices.pixel_terms` over those
-   entries: indirect = sum_k A psi / N_s, H_p, and with s_k^2 also V_p, C_p;
-   a pixel with no supported ray uses its pass-1 fallback row (README,
+1. :func:`query_rays`, parallel over rays taken in :func:`coherent_order`
+   (the Morton order of where they meet the disks, so rays that read the
+   same BVH nodes and disks run one after another): the exact disk query of
+   each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
+   :func:`~.bvh.collect_hits`, its ``_sorted_hits`` and ``_select_surface``;
+   a ray with more hits than the buffer holds is re-run with a buffer sized
+   from its count, as there), its entries (disk, u) kept in a row of its own;
+2. :func:`fold_pixels`, parallel over pixels: the weights
+   w_{p,i,k} = c_{p,i} u_{p,i,k} of a pixel's rays, gathered ray by ray,
+   grouped by disk into A_{p,k}, B_{p,k} and the luminance B^Y_{p,k}, summed
+   in the order of a stable sort by disk index (the order
+   :func:`~.matrices.aggregate_pixels` sums in) through a disk -> slot map,
+   so only the distinct disks are sorted (by radix sort, :func:`_sort_disks`);
+   then the reductions of :meth:`~.matrices.ReuseMatrices.pixel_terms` over
+   those entries: indirect = sum_k A psi / N_s, H_p, and with s_k^2 also V_p,
+   C_p; a pixel with no supported ray uses its pass-1 fallback row (README,
    Method M6, step 6).
 
-The per-ray CSR rows and the pixel matrices are never materialised, so
-memory stays at the size of one block's rays. The additions happen in the
-same order as query_disks -> aggregate_pixels -> pixel_terms, so the terms
-are equal to the unfused route's bit for bit (tests/test_pixel_fold.py).
+The pixel matrices are never materialised, and the rows of step 1 hold at
+most 32 entries per ray of one block (a ray with more is queried again in
+step 2), so memory stays at the size of one block's rays. The additions
+happen in the same order as query_disks -> aggregate_pixels -> pixel_terms,
+so the terms are equal to the unfused route's bit for bit, whatever the ray
+order and the thread count (tests/test_pixel_fold.py).
 """
 
 from __future__ import annotations
