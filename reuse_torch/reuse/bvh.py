@@ -99,14 +99,14 @@ def disk_bounds(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> 
 
 
 @njit(cache=True)
-def _half_area(lo, hi, order, idx, out, reverse):
-    """out[i] = half the surface area of the box around disks order[idx[0..i]] (or idx[i..] if reverse)."""
-    m = idx.shape[0]
+def _half_area(lo, hi, seg, out, reverse):
+    """out[i] = half the surface area of the box around disks seg[0..i] (or seg[i..] if reverse)."""
+    m = seg.shape[0]
     bl = np.full(3, np.inf)
     bh = np.full(3, -np.inf)
     for j in range(m):
         i = m - 1 - j if reverse else j
-        d = order[idx[i]]
+        d = seg[i]
         for a in range(3):
             bl[a] = min(bl[a], lo[d, a])
             bh[a] = max(bh[a], hi[d, a])
@@ -115,38 +115,44 @@ def _half_area(lo, hi, order, idx, out, reverse):
 
 
 @njit(cache=True)
-def _sorted_on(cent, order, s, e, axis):
-    """Positions s + argsort of order[s:e]'s centroids on ``axis`` (stable: the build is deterministic)."""
-    keys = np.empty(e - s)
-    for i in range(e - s):
-        keys[i] = cent[order[s + i], axis]
-    return np.argsort(keys, kind="mergesort") + s
+def _sah_split(lo, hi, lists, s, e, half_leaf, median, left_a, right_a, side, tmp):
+    """Split the disks of lists[:, s:e] along the best axis and return the split index.
 
-
-@njit(cache=True)
-def _sah_split(lo, hi, cent, order, s, e, half_leaf, median):
-    """Reorder order[s:e] along the best axis and return the split index.
-
+    ``lists`` [3, M]: the disks sorted by centroid on each axis, every node's
+    disks in the same segment s:e of all three (so no node sorts anything).
     Surface area heuristic (MacDonald and Booth 1990): over the three
     centroid axes and every split with >= half_leaf disks per side, minimise
     area(left) n_left + area(right) n_right, areas of the exact disk boxes.
     With ``median``, the split is the middle of the chosen axis (bounds the depth).
+    The other two lists are then partitioned stably, left disks first.
+    left_a, right_a [M] float, side [M] bool, tmp [M] int: scratch.
     """
     m = e - s
     best_cost, best_axis, best_k = np.inf, 0, m // 2
-    left_a, right_a = np.empty(m), np.empty(m)
     for axis in range(3):
-        idx = _sorted_on(cent, order, s, e, axis)
-        _half_area(lo, hi, order, idx, left_a, False)
-        _half_area(lo, hi, order, idx, right_a, True)
+        seg = lists[axis, s:e]
+        _half_area(lo, hi, seg, left_a[:m], False)
+        _half_area(lo, hi, seg, right_a[:m], True)
         lo_k, hi_k = (m // 2, m // 2 + 1) if median else (half_leaf, m - half_leaf + 1)
         for k in range(lo_k, hi_k):  # left = the first k disks
             cost = left_a[k - 1] * k + right_a[k] * (m - k)
             if cost < best_cost:
                 best_cost, best_axis, best_k = cost, axis, k
-    idx = _sorted_on(cent, order, s, e, best_axis)
-    seg = order[idx].copy()
-    order[s:e] = seg
+    for i in range(s, e):
+        side[lists[best_axis, i]] = i < s + best_k
+    for axis in range(3):
+        if axis == best_axis:
+            continue
+        n_left, n_right = 0, best_k
+        for i in range(s, e):
+            d = lists[axis, i]
+            if side[d]:
+                tmp[n_left] = d
+                n_left += 1
+            else:
+                tmp[n_right] = d
+                n_right += 1
+        lists[axis, s:e] = tmp[:m]
     return s + best_k
 
 
@@ -167,7 +173,12 @@ def _empty_box(node_lo, node_hi, node):
 
 @njit(cache=True)
 def _build_bvh(lo, hi, cent, leaf_size):
-    """Top-down SAH split (:func:`_sah_split`). Returns node arrays and the slot order."""
+    """Top-down SAH split (:func:`_sah_split`) over three presorted lists. Returns node arrays and the slot order.
+
+    Sorting once per axis and partitioning the lists at each split gives the
+    SAH splits in O(M log M) in all, where sorting every node on three axes
+    took O(M log^2 M) (1.3 s at 262 k disks, half of the radii's time).
+    """
     m = lo.shape[0]
     half_leaf = max(1, (leaf_size + 1) // 2)  # every split leaves >= half_leaf disks per child
     max_nodes = 2 * (m // half_leaf + 1) + 1
@@ -177,7 +188,11 @@ def _build_bvh(lo, hi, cent, leaf_size):
     right = np.full(max_nodes, -1, np.int64)
     start = np.zeros(max_nodes, np.int64)
     count = np.zeros(max_nodes, np.int64)
-    order = np.arange(m)
+    lists = np.empty((3, m), np.int64)  # the disks by centroid on each axis (stable: the build is deterministic)
+    for a in range(3):
+        lists[a] = np.argsort(cent[:, a], kind="mergesort")
+    order = lists[0]  # any of the three: each node's disks fill the same segment of all of them
+    left_a, right_a, side, tmp = np.empty(m), np.empty(m), np.empty(m, np.bool_), np.empty(m, np.int64)
     st_node = np.empty(STACK, np.int64)
     st_s = np.empty(STACK, np.int64)
     st_e = np.empty(STACK, np.int64)
@@ -193,7 +208,7 @@ def _build_bvh(lo, hi, cent, leaf_size):
         if e - s <= leaf_size:
             start[node], count[node] = s, e - s
             continue
-        mid = _sah_split(lo, hi, cent, order, s, e, half_leaf, depth >= SAH_DEPTH)
+        mid = _sah_split(lo, hi, lists, s, e, half_leaf, depth >= SAH_DEPTH, left_a, right_a, side, tmp)
         lchild, rchild = n_nodes, n_nodes + 1
         n_nodes += 2
         left[node], right[node] = lchild, rchild
@@ -201,7 +216,7 @@ def _build_bvh(lo, hi, cent, leaf_size):
         st_node[sp + 1], st_s[sp + 1], st_e[sp + 1], st_d[sp + 1] = lchild, s, mid, depth + 1
         sp += 2
     return (node_lo[:n_nodes].copy(), node_hi[:n_nodes].copy(), left[:n_nodes].copy(),
-            right[:n_nodes].copy(), start[:n_nodes].copy(), count[:n_nodes].copy(), order)
+            right[:n_nodes].copy(), start[:n_nodes].copy(), count[:n_nodes].copy(), order.copy())
 
 
 def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskBVH:
