@@ -87,6 +87,59 @@ def test_cornell_like_matches_bruteforce(seed):
     assert fast.supported.mean() > 0.9
 
 
+def _subtree_disks(bvh, node):
+    """The caller's indices of the disks under ``node``."""
+    if bvh.left[node] < 0:
+        return set(bvh.disk_index[bvh.start[node]: bvh.start[node] + bvh.count[node]].tolist())
+    return _subtree_disks(bvh, bvh.left[node]) | _subtree_disks(bvh, bvh.right[node])
+
+
+def _half_area_of(lo, hi):
+    e = hi.max(0) - lo.min(0)
+    return e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+
+
+@pytest.mark.parametrize("tied", [False, True])
+def test_sah_build_splits_where_the_brute_force_sah_does(tied):
+    """The presorted SAH build against the definition: at the root and at its children, the left child holds the
+    first k disks by centroid on one axis (ties by disk index), with the axis and k (>= half a leaf per side) of least
+    area(left) k + area(right) (m - k); the boxes hold their disks, the leaves tile the slots."""
+    from reuse_torch.reuse.bvh import LEAF_SIZE, disk_bounds
+
+    h, n, r, rng = random_disks(7, m=300)
+    if tied:  # a wall: every centroid shares z, and x takes 5 values, as on axis-aligned geometry
+        h[:, 2] = 0.5
+        h[:, 0] = rng.integers(0, 5, len(h)) / 4.0
+        n[:] = (0.0, 0.0, 1.0)
+    bvh = build_disk_bvh(h, n, r)
+    lo, hi = disk_bounds(h, n, r)
+    half = (LEAF_SIZE + 1) // 2
+
+    def best_split(ids):
+        ids = np.array(sorted(ids))
+        best = (np.inf, None)
+        for axis in range(3):
+            seq = ids[np.argsort(h[ids, axis], kind="mergesort")]
+            for k in range(half, len(seq) - half + 1):
+                a, b = seq[:k], seq[k:]
+                cost = _half_area_of(lo[a], hi[a]) * k + _half_area_of(lo[b], hi[b]) * (len(seq) - k)
+                if cost < best[0]:
+                    best = (cost, set(a.tolist()))
+        return best[1]
+
+    for node in (0, bvh.left[0], bvh.right[0]):
+        assert bvh.left[node] >= 0
+        assert _subtree_disks(bvh, bvh.left[node]) == best_split(_subtree_disks(bvh, node))
+    assert np.array_equal(np.sort(bvh.disk_index), np.arange(len(h)))
+    leaves = np.flatnonzero(bvh.left < 0)
+    assert (bvh.count[leaves] <= LEAF_SIZE).all() and (bvh.count[leaves] >= 1).all()
+    slots = np.concatenate([np.arange(bvh.start[k], bvh.start[k] + bvh.count[k]) for k in leaves])
+    assert np.array_equal(np.sort(slots), np.arange(len(h)))
+    for node in range(len(bvh.left)):
+        ids = np.array(sorted(_subtree_disks(bvh, node)))
+        assert (bvh.node_lo[node] <= lo[ids].min(0)).all() and (bvh.node_hi[node] >= hi[ids].max(0)).all()
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_refit_bvh_answers_like_a_fresh_build(seed):
     """The shrink step's BVH refit to the final radii (radii_and_bvh) gives the brute force's answers."""
