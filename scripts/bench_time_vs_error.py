@@ -3,7 +3,9 @@
 
 Every method renders each scene (default: the built-in ``indirect_room``,
 where every visible pixel is lit indirectly, and the Cornell box) at a few
-budgets in this process, on all of the machine's cores. RMSE of the full
+budgets in this process, on all of the machine's cores, interleaved (each
+method's smallest budget, then the next), so that the machine's drift
+over minutes does not fall on one method. RMSE of the full
 image and of the indirect layer is measured against a high-spp path-traced
 reference, rendered as two halves with different seeds: their difference
 estimates the reference's own noise, which is subtracted from each MSE
@@ -29,6 +31,7 @@ import io
 import math
 import sys
 import time
+from itertools import zip_longest
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +46,7 @@ from reuse_torch.tracer import Tracer
 
 FULL = {"res": 256, "ref_spp": 1024, "spp": [16, 64, 256], "n": [32, 128, 512]}
 QUICK = {"res": 64, "ref_spp": 256, "spp": [4, 16, 64], "n": [8, 32, 128]}
-PT, UNIFORM, ADAPTIVE, MITSUBA = ("path tracer", "ILFR uniform", "ILFR covariance-adaptive", "Mitsuba 3 (scalar_rgb)")
+PT, UNIFORM, ADAPTIVE, MITSUBA = METHODS = ("path tracer", "ILFR uniform", "ILFR covariance-adaptive", "Mitsuba 3 (scalar_rgb)")
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -113,18 +116,22 @@ def run_scene(name: str, args, log) -> list[dict]:
     t0 = time.perf_counter()
     ref = reference(scene, tracer, args.ref_spp, Path(args.ref_cache))
     log(f"{name}: reference {args.ref_spp} spp ready ({time.perf_counter() - t0:.1f} s)")
-    runs = [(PT, s, f"{s} spp", lambda s=s: render_path(scene, s, seed=args.seed, tracer=tracer)) for s in args.spp]
-    runs += [(UNIFORM, n, f"M_p = {args.mp}, N = {n}",
-              lambda n=n: render_ilfr(scene, seed=args.seed, mp=args.mp, n=n, tracer=tracer)) for n in args.n]
-    runs += [(ADAPTIVE, n, f"M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}, N = {n}",
-              lambda n=n: render_adaptive(scene, "covariance", seed=args.seed, m1=args.m1, mbar2=args.mbar2, n2=n,
-                                          tracer=tracer)) for n in args.n]
+    pt = [(PT, s, f"{s} spp", lambda s=s: render_path(scene, s, seed=args.seed, tracer=tracer)) for s in args.spp]
+    uniform = [(UNIFORM, n, f"M_p = {args.mp}, N = {n}",
+                lambda n=n: render_ilfr(scene, seed=args.seed, mp=args.mp, n=n, tracer=tracer)) for n in args.n]
+    adaptive = [(ADAPTIVE, n, f"M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}, N = {n}",
+                 lambda n=n: render_adaptive(scene, "covariance", seed=args.seed, m1=args.m1, mbar2=args.mbar2, n2=n,
+                                             tracer=tracer)) for n in args.n]
+    # interleaved (budget i of every method, then budget i + 1): the machine's drift over minutes falls on all methods
+    # alike instead of on whichever ran in a slow phase; the rows are reported grouped by method
+    runs = [r for group in zip_longest(pt, uniform, adaptive) for r in group if r is not None]
     rows = []
     for method, rate, budget, fn in runs:
         r = fn()
         rows.append({"scene": name, "method": method, "rate": rate, "budget": budget, "time_s": float(r.metadata["time_s"]),
                      **errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)})
         log(_fmt(rows[-1]))
+    rows.sort(key=lambda row: (METHODS.index(row["method"]), row["rate"]))
     if not args.no_mitsuba and mts.available():
         for s in args.spp:
             try:
