@@ -2,7 +2,8 @@
 
 Scalar functions of one path vertex (pbrt-v4's ``PathIntegrator::Li`` loop
 body), inlined into the path tracer's per-path kernel
-(:mod:`reuse_torch.integrators.path_kernel`); per-ray scalar code reads like
+(:mod:`reuse_torch.integrators.path_kernel`) and ILFR pass 2's
+(:mod:`reuse_torch.integrators.pass2_kernel`); per-ray scalar code reads like
 the textbook formulas:
 
 - emitted radiance, one-sided along the face normal unless two-sided;
@@ -23,7 +24,6 @@ the textbook formulas:
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -165,79 +165,3 @@ def roulette(b0: float, b1: float, b2: float, u: float, rr: bool):
         survive = u < q
         b0, b1, b2 = b0 / q, b1 / q, b2 / q
     return survive, b0, b1, b2
-
-
-class VertexShading(NamedTuple):
-    """The outputs of :func:`shade_vertices` for L vertices, in its argument order (``*shaded`` passes them)."""
-
-    emitted: np.ndarray  # [L, 3] beta Le w_bsdf: emission at the vertex, MIS-weighted
-    nee_origin: np.ndarray  # [L, 3] shadow ray origin
-    nee_dir: np.ndarray  # [L, 3] shadow ray unit direction
-    nee_tmax: np.ndarray  # [L] shadow ray length, > 0 where a shadow ray is needed
-    nee_value: np.ndarray  # [L, 3] beta f Le cos_x / p_w w_light, if the shadow ray is unoccluded
-    next_origin: np.ndarray  # [L, 3] continuation ray origin
-    next_dir: np.ndarray  # [L, 3] continuation ray unit direction
-    next_beta: np.ndarray  # [L, 3] continuation throughput
-    next_pdf: np.ndarray  # [L] solid-angle pdf of the continuation direction
-    alive: np.ndarray  # [L] bool: the path goes on
-
-    @staticmethod
-    def empty(num_vertices: int) -> "VertexShading":
-        L = num_vertices
-        v3 = lambda: np.empty((L, 3))  # noqa: E731
-        return VertexShading(v3(), v3(), v3(), np.empty(L), v3(), v3(), v3(), v3(), np.empty(L), np.empty(L, bool))
-
-
-@numba.njit(cache=True, parallel=True)
-def shade_vertices(
-    pos, face_n, d_in, prim, t_in, pdf_prev, beta, u,
-    albedo, emission, two_sided, pdf_area_face, face_scale,
-    em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
-    estimator, do_nee, do_extend, rr,
-    emit_out, nee_o, nee_d, nee_tmax, nee_val, next_o, next_d, next_beta, next_pdf, alive,
-):
-    """The per-vertex functions above over L vertices at once, for wavefront callers (ILFR pass 2).
-
-    Inputs per vertex: pos, face_n (unit face normal), d_in (unit arrival
-    direction) [L, 3]; prim [L] int64; t_in [L]; pdf_prev [L] (CAMERA_RAY for
-    camera rays); beta [L, 3]; u [L, 6] (NEE: 3, direction: 2, roulette: 1);
-    scene tables per face [F, ...] and per emitter [E, ...]. Outputs (written,
-    not accumulated; :class:`VertexShading` holds them): emit_out = beta Le
-    w_bsdf; the shadow ray (nee_o, nee_d, nee_tmax > 0 where needed) carrying
-    nee_val = beta f Le cos_x / p_w w_light; the continuation ray next_o,
-    next_d, next_beta, next_pdf and alive.
-    """
-    for r in numba.prange(pos.shape[0]):
-        f = prim[r]
-        dn = face_n[r, 0] * d_in[r, 0] + face_n[r, 1] * d_in[r, 1] + face_n[r, 2] * d_in[r, 2]
-        sgn = 1.0 if dn < 0.0 else -1.0  # shading normal on the side the path came from
-        nx, ny, nz = sgn * face_n[r, 0], sgn * face_n[r, 1], sgn * face_n[r, 2]
-        w = emission_weight(dn, two_sided[f], pdf_area_face[f], t_in[r], pdf_prev[r], estimator)
-        for c in range(3):
-            emit_out[r, c] = beta[r, c] * emission[f, c] * w
-            nee_val[r, c] = 0.0
-        nee_tmax[r] = 0.0
-        if do_nee:
-            e, k, ox, oy, oz, sx, sy, sz, slen = sample_light(
-                u[r, 0], u[r, 1], u[r, 2], pos[r, 0], pos[r, 1], pos[r, 2], nx, ny, nz, em_cdf, em_vertices,
-                em_normal, em_two_sided, em_pdf_area, em_scale, face_scale[f], estimator)
-            if k > 0.0:
-                for c in range(3):
-                    nee_val[r, c] = beta[r, c] * albedo[f, c] * em_emission[e, c] * k
-                if slen > 0.0:
-                    nee_o[r, 0], nee_o[r, 1], nee_o[r, 2] = ox, oy, oz
-                    nee_d[r, 0], nee_d[r, 1], nee_d[r, 2] = sx, sy, sz
-                    nee_tmax[r] = slen
-        alive[r] = False
-        if do_extend:
-            wx, wy, wz, cos_theta = cosine_direction(u[r, 3], u[r, 4], nx, ny, nz)
-            survive, b0, b1, b2 = roulette(beta[r, 0] * albedo[f, 0], beta[r, 1] * albedo[f, 1],
-                                           beta[r, 2] * albedo[f, 2], u[r, 5], rr)
-            next_beta[r, 0], next_beta[r, 1], next_beta[r, 2] = b0, b1, b2
-            if survive:
-                alive[r] = True
-                next_d[r, 0], next_d[r, 1], next_d[r, 2] = wx, wy, wz
-                next_o[r, 0] = offset_coord(pos[r, 0], nx, face_scale[f])
-                next_o[r, 1] = offset_coord(pos[r, 1], ny, face_scale[f])
-                next_o[r, 2] = offset_coord(pos[r, 2], nz, face_scale[f])
-                next_pdf[r] = max(cos_theta, 0.0) * INV_PI

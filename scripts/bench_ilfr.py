@@ -10,7 +10,9 @@ Everything is measured in one run, on one machine state (README, Method M13):
    N_1 = 16, mask + pass 1 + radii + reconstruction) timed; pass 2 in
    reconstruction rays/s and as a fraction of raw Embree; the parts of one
    reconstruction ray (``Reconstruction.timings``) in ns per ray per core,
-   i.e. wall time x cores / rays;
+   i.e. wall time x cores / rays, with the fused trace kernel's share split
+   into its steps (camera ray and primary hit, shading at x, NEE shadow ray,
+   scene ray, BSDF-sampled light) by timing it stopped after each step;
 3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
    N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
 4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
@@ -33,6 +35,8 @@ import time
 import numpy as np
 import torch
 
+from reuse_torch import rng
+from reuse_torch.integrators import ilfr_pass2, pass2_kernel
 from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, render_ilfr, sample_indirect
 from reuse_torch.reuse.disks import Disks
 from reuse_torch.scene import get_scene
@@ -80,6 +84,31 @@ def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> dict:
     return out
 
 
+#: the steps of :mod:`reuse_torch.integrators.pass2_kernel`, in order
+TRACE_STEPS = ("camera ray + primary hit", "shading at x", "NEE shadow ray", "scene ray", "BSDF-sampled light")
+
+
+def trace_step_costs(scene, tracer, n: int, rays: int = 1 << 18, reps: int = 3) -> dict:
+    """CPU ns per ray of each step of the fused pass-2 trace kernel: {step: ns}.
+
+    The kernel runs on the first ``rays`` rays stopped after step 1, 2, ...,
+    5 (its ``steps`` argument), the five variants alternated ``reps`` times
+    (fastest of each counts); a step's cost is the difference to the variant
+    before it.
+    """
+    pixels = np.arange(min(scene.camera.num_pixels, max(1, rays // n)))
+    key = rng.stream_key(1, rng.PASS_RECONSTRUCT)
+    best = np.full(pass2_kernel.ALL_STEPS + 1, np.inf)
+    best[0] = 0.0
+    for _ in range(reps):
+        for k in range(1, pass2_kernel.ALL_STEPS + 1):
+            c0 = time.process_time()
+            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock(), steps=k)
+            best[k] = min(best[k], time.process_time() - c0)
+    ns = np.diff(best) * 1e9 / (len(pixels) * n)
+    return dict(zip(TRACE_STEPS, ns.tolist()))
+
+
 def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
@@ -107,6 +136,7 @@ def scene_row(name: str, res: int, mp: int, n: int) -> dict:
     parts = {k: (v[0] * 1e9 * CORES / rays, v[1] * 1e9 / rays) for k, v in getattr(rec, "timings", {}).items()}
     return {
         "scene": name, "res": res, "mp": mp, "n": n, "rays": rays, "embree_ns": embree, "parts_ns": parts,
+        "trace_steps_cpu_ns": trace_step_costs(scene, tracer, n),
         "pass2_ns": (t3.wall * 1e9 * CORES / rays, t3.cpu * 1e9 / rays),
         "pass2_s": t3.wall, "recon_Mrays_s_wall": rays / t3.wall / 1e6, "recon_Mrays_s_cpu": CORES * rays / t3.cpu / 1e6,
         "pass1_s": t1.wall, "pass1_Msamples_s_cpu": CORES * M / t1.cpu / 1e6, "radii_s": t2.wall,
@@ -122,6 +152,9 @@ def print_rows(rows: list[dict]) -> None:
     for part in rows[0]["parts_ns"]:
         print(f"{part:34s}" + "".join(cell(r["parts_ns"][part]) for r in rows))
     print(f"{'total pass 2':34s}" + "".join(cell(r["pass2_ns"]) for r in rows))
+    print(f"{'  trace and shade, by step (CPU)':34s}")
+    for step in TRACE_STEPS:
+        print(f"{'    ' + step:34s}" + "".join(f"{'':11s} |{r['trace_steps_cpu_ns'][step]:7.0f}" for r in rows))
     for q in ("closest hit", "occlusion"):
         print(f"{'raw Embree ' + q:34s}" + "".join(cell(r["embree_ns"][q]) for r in rows))
     for r in rows:

@@ -1,16 +1,14 @@
 """ILFR pass 2: N reconstruction rays per pixel, direct light by MIS, the disks folded into pixel terms.
 
 README, Method M6 (pass 2) with the reconstruction written as I = direct +
-A psi / N_s (README, Method M2). Per block of pixels, with numpy arrays at
-every seam and one numba kernel or one Embree batch per step:
+A psi / N_s (README, Method M2). Per block of pixels:
 
-1. camera rays (:meth:`~reuse_torch.camera.Camera.rays_numpy`) and their
-   primary hits x (Embree, closest hit);
-2. the vertex at x shaded by the path tracer's kernel
-   (:func:`reuse_torch.shading.shade_vertices`, estimator MIS): emission
-   seen at x, one NEE sample (power heuristic) and one cosine-weighted
-   direction, the reconstruction ray;
-3. the NEE shadow rays (Embree, occlusion) and the reconstruction rays
+1.-3. one fused parallel kernel
+   (:func:`reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`)
+   traces each camera ray to its primary hit x (Embree, closest hit),
+   shades x as the path tracer does (emission seen at x, one NEE sample
+   with the power heuristic and its shadow ray, one cosine-weighted
+   direction: the reconstruction ray) and traces the reconstruction ray
    (Embree, closest hit). A reconstruction ray that hits an emitter is the
    BSDF sample of the direct-light estimate (its emission, MIS-weighted as in
    the path tracer, joins the direct light), so MIS costs no extra ray; one
@@ -23,9 +21,9 @@ every seam and one numba kernel or one Embree batch per step:
    with the same terms bit for bit.
 
 Random streams: ray i of pixel p has counter p * N + i and draws dimensions
-0-1 (pixel jitter), 2-4 (NEE at x), 7 (unused roulette slot) and 8-9 (the
-reconstruction direction), so the NEE samples and reconstruction directions
-are those of the earlier light-only estimator.
+0-1 (pixel jitter), 2-4 (NEE at x) and 8-9 (the reconstruction direction),
+so the NEE samples and reconstruction directions are those of the earlier
+light-only estimator.
 """
 
 from __future__ import annotations
@@ -37,7 +35,7 @@ import numba
 import numpy as np
 import torch
 
-from .. import rng, shading
+from .. import rng
 from ..film import sum_samples
 from ..progress import NO_PROGRESS, Progress
 from ..reuse.bvh import build_disk_bvh
@@ -48,6 +46,7 @@ from ..reuse.pixel_fold import fold_kernel
 from ..reuse.samples import IndirectSamples
 from ..scene.scene import Scene
 from ..tracer import Tracer
+from . import pass2_kernel
 from .path import _shading_tables
 
 @dataclass
@@ -159,10 +158,7 @@ def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndar
 
 
 #: the parts of a reconstruction timed in :attr:`Reconstruction.timings` (seconds), in pipeline order
-TIMED_PARTS = ("camera rays", "primary hits", "shading at x", "NEE shadow rays", "scene rays",
-               "BSDF-sampled light", "disk query + fold", "bookkeeping")
-#: columns [2, 3, 4 | 8, 9 | 7] of dimensions 0-9: NEE, reconstruction direction, roulette (unused)
-_SHADE_DIMS = np.array([2, 3, 4, 8, 9, 7])
+TIMED_PARTS = ("trace and shade", "disk query + fold", "bookkeeping")
 
 
 @dataclass
@@ -202,74 +198,23 @@ class _Block:
     nonfinite: int
 
 
-def _shade(scene: Scene, tracer: Tracer, pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, nee: bool, extend: bool):
-    """:func:`reuse_torch.shading.shade_vertices` on L vertices (MIS, no roulette): the :class:`VertexShading`
-    (the face and emitter tables of the path kernel, without its vertex and normal arrays)."""
-    v = shading.VertexShading.empty(len(pos))
-    shading.shade_vertices(pos, face_n, d_in, prim, t_in, pdf_prev, beta, u, *_shading_tables(scene)[2:],
-                           shading.MIS, nee, extend, False, *v)
-    return v
-
-
 def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock,
-                 query: str = "scene") -> _Block:
-    """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light."""
+                 query: str = "scene", steps: int = pass2_kernel.ALL_STEPS) -> _Block:
+    """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light, in one fused
+    kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only)."""
     pix = np.repeat(pixels, n)
+    sample = pix * n + np.tile(np.arange(n), len(pixels))
     R = len(pix)
-    u = rng.uniform(key, torch.from_numpy(pix * n + np.tile(np.arange(n), len(pixels))), 0, 10).numpy()
-    o_cam, d_cam = scene.camera.rays_numpy(pix, u)
-    clock.tick("camera rays")
-    hit = tracer.intersect(torch.from_numpy(o_cam), torch.from_numpy(d_cam))
-    clock.tick("primary hits")
-    live = np.flatnonzero(hit.mask.numpy())
-    pos, face_n, prim, t = (getattr(hit, f).numpy()[live] for f in ("position", "normal", "prim", "t"))
-    L = len(live)
-    v = _shade(scene, tracer, pos, face_n, d_cam[live], prim, t, np.full(L, shading.CAMERA_RAY), np.ones((L, 3)),
-               np.ascontiguousarray(u[live][:, _SHADE_DIMS]), True, True)
-    light = np.zeros((R, 3))
-    light[live] = v.emitted
-    clock.tick("shading at x")
-    shadow = np.flatnonzero(v.nee_tmax > 0)
-    if len(shadow):
-        blocked = tracer.occluded(*(torch.from_numpy(a[shadow]) for a in (v.nee_origin, v.nee_dir, v.nee_tmax)))
-        vis = shadow[~blocked.numpy()]
-        light[live[vis]] += v.nee_value[vis]
-    clock.tick("NEE shadow rays")
-    keep = np.flatnonzero(v.alive)  # a lit surface (rho > 0): the reconstruction ray leaves x
-    rows = live[keep]
-    orig, dirs, rho, cast = np.zeros((R, 3)), np.zeros((R, 3)), np.zeros((R, 3)), np.zeros(R, bool)
-    orig[rows], dirs[rows], rho[rows] = v.next_origin[keep], v.next_dir[keep], v.next_beta[keep]
-    sec = tracer.intersect(torch.from_numpy(orig[rows]), torch.from_numpy(dirs[rows]))
-    inside = sec.mask.numpy()
-    queried, band_rows = scene_band(scene, sec, scene.epsilon, query)
-    cast[rows[queried]] = True
-    band = np.tile(np.array([scene.epsilon, np.inf]), (R, 1))
-    band[rows] = band_rows
-    clock.tick("scene rays")
-    _add_bsdf_light(scene, tracer, sec, keep[inside], rows[inside], v, light)
-    bad = ~np.isfinite(light).all(1)  # a NaN/Inf sample becomes a black one (and is counted)
-    light[bad] = 0.0
-    clock.tick("BSDF-sampled light")
-    return _Block(orig, dirs, cast, band, rho, light, int(bad.sum()))
-
-
-def _add_bsdf_light(scene: Scene, tracer: Tracer, sec, keep, rows, v, light: np.ndarray) -> None:
-    """Add to ``light`` [R, 3] the MIS-weighted emission the reconstruction rays (the BSDF samples) hit.
-
-    sec: the hits of the reconstruction rays (those in ``keep`` [K] of the
-    shaded vertices ``v`` that hit the scene, rows ``rows`` [K] of the block).
-    """
-    m = sec.mask.numpy()
-    prim = sec.prim.numpy()[m]
-    emissive = np.flatnonzero(scene._cached("emissive_faces", lambda: scene.emission().numpy().max(1) > 0)[prim])
-    if not len(emissive):
-        return
-    pos, face_n, t = (getattr(sec, f).numpy()[m][emissive] for f in ("position", "normal", "t"))
-    k = keep[emissive]
-    E = len(k)
-    w = _shade(scene, tracer, pos, face_n, v.next_dir[k], prim[emissive], t, v.next_pdf[k], v.next_beta[k],
-               np.zeros((E, 6)), False, False)
-    light[rows[emissive]] += w.emitted
+    light, orig, dirs, rho = (np.empty((R, 3)) for _ in range(4))
+    cast, t_scene = np.empty(R, bool), np.empty(R)
+    cam = scene.camera
+    bad = pass2_kernel.trace_reconstruction_rays(
+        tracer.rtc.handle, pix, sample, np.uint64(key), np.asarray(cam.origin, np.float64), *cam.ray_constants(),
+        *_shading_tables(scene), scene.reflecting_faces(), scene.emissive_faces(), query == "scene", int(steps),
+        light, orig, dirs, rho, cast, t_scene)
+    band = depth_band(t_scene, scene.epsilon, mode=query)
+    clock.tick("trace and shade")
+    return _Block(orig, dirs, cast, band, rho, light, int(bad))
 
 
 def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallback, keep_matrices: bool):

@@ -270,6 +270,10 @@ class Scene:
         """[F] bool: the triangle reflects light (albedo > 0 in some channel); black ones only absorb (or emit)."""
         return self._cached("reflecting_faces", lambda: self.albedo().numpy().max(1) > 0)
 
+    def emissive_faces(self) -> np.ndarray:
+        """[F] bool: the triangle emits light (emission > 0 in some channel)."""
+        return self._cached("emissive_faces", lambda: self.emission().numpy().max(1) > 0)
+
     def face_scale(self) -> torch.Tensor:
         """[F] magnitude of each triangle: its largest |vertex coordinate|, float64.
 

@@ -1,0 +1,140 @@
+"""ILFR pass 2's fused trace kernel: camera ray to reconstruction ray in one numba thread (README, Method M6, steps 1-3).
+
+:func:`trace_reconstruction_rays` does for each reconstruction ray what the
+path tracer's kernel (:mod:`.path_kernel`) does for a path's first vertex,
+with Embree called per ray (:mod:`reuse_torch.rtcore`) and the random
+numbers computed in place:
+
+1. the camera ray through the jittered pixel (:func:`reuse_torch.camera.ray_direction`)
+   and its primary hit x;
+2. at x: the emission seen there, one NEE sample (power heuristic) and one
+   cosine-weighted direction, the reconstruction ray (:mod:`reuse_torch.shading`);
+3. the NEE shadow ray;
+4. the reconstruction ray's scene hit, which decides whether it is queried
+   against the disks and where its depth band lies (README, Method M6.7);
+5. the BSDF half of the MIS direct-light estimate: the MIS-weighted emission
+   of an emitter the reconstruction ray hits (so MIS costs no extra ray).
+
+Random dimensions of ray i of pixel p (stream p N + i): 0-1 pixel jitter,
+2-4 NEE at x, 8-9 the reconstruction direction (5-7 are unused), so the
+samples are those of the earlier light-only estimator. Every operation is
+the one the earlier wavefront code (one numpy batch per step) did, in the
+same order, so the images are the same bits. ``steps`` < 5 stops each ray
+after that step, for profiling only (``scripts/bench_ilfr.py`` times the
+steps by difference); the outputs are then incomplete.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .. import rng, rtcore
+from ..camera import ray_direction
+from ..numba_math import cosine_direction
+from ..shading import CAMERA_RAY, INV_PI, MIS, emission_weight, offset_coord, sample_light
+from .path_kernel import BLOCK, _hit_point
+
+#: the steps of the module docstring, for ``steps``
+ALL_STEPS = 5
+DIM_JITTER, DIM_NEE, DIM_DIRECTION = 0, 2, 8
+
+
+@numba.njit(cache=True)
+def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
+                vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
+                em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
+                reflecting, emissive, scene_query, steps, light, orig, dirs, rho, cast, t_scene):
+    """Steps 1-``steps`` for rays r0 .. r1 - 1, one work item; returns how many light samples were not finite.
+
+    The parallel loop's body calls this once per item: a first version that
+    called a per-ray function from the body took 3x as long for step 1.
+    """
+    f32, w32, addr = rtcore.new_rayhit()
+    bad = 0
+    for r in range(r0, r1):
+        for c in range(3):
+            light[r, c] = orig[r, c] = dirs[r, c] = rho[r, c] = 0.0
+        cast[r] = False
+        t_scene[r] = np.inf
+        base = rng.stream_base(np.uint64(key), sample[r])
+        # 1. the camera ray and its primary hit x
+        dx, dy, dz = ray_direction(pixel[r], rng.uniform_at(base, DIM_JITTER), rng.uniform_at(base, DIM_JITTER + 1),
+                                   width, height, tan_half, aspect, right, up, fwd)
+        f, t, b1, b2 = rtcore.intersect1(scene, f32, w32, addr, cam_o[0], cam_o[1], cam_o[2], dx, dy, dz)
+        if f < 0 or steps < 2:
+            continue
+        # 2. shading at x: emission seen, the NEE sample, the reconstruction direction
+        px, py, pz = _hit_point(vertices, f, b1, b2, 0), _hit_point(vertices, f, b1, b2, 1), _hit_point(vertices, f, b1, b2, 2)
+        dn = normals[f, 0] * dx + normals[f, 1] * dy + normals[f, 2] * dz
+        sgn = 1.0 if dn < 0.0 else -1.0  # shading normal on the side the camera ray came from
+        nx, ny, nz = sgn * normals[f, 0], sgn * normals[f, 1], sgn * normals[f, 2]
+        w = emission_weight(dn, two_sided[f], pdf_area_face[f], t, CAMERA_RAY, MIS)
+        for c in range(3):
+            light[r, c] = emission[f, c] * w
+        e, k, ox, oy, oz, sx, sy, sz, slen = sample_light(
+            rng.uniform_at(base, DIM_NEE), rng.uniform_at(base, DIM_NEE + 1), rng.uniform_at(base, DIM_NEE + 2),
+            px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_normal, em_two_sided, em_pdf_area, em_scale,
+            face_scale[f], MIS)
+        # 3. the NEE shadow ray
+        if k > 0.0 and slen > 0.0 and steps >= 3 and not rtcore.occluded1(scene, f32, w32, addr, ox, oy, oz, sx, sy, sz, slen):
+            for c in range(3):
+                light[r, c] += albedo[f, c] * em_emission[e, c] * k
+        # the reconstruction ray: f cos / pdf = rho, so its throughput is the albedo (no roulette)
+        if max(albedo[f, 0], albedo[f, 1], albedo[f, 2]) > 0.0:  # a black surface: no ray, c_{p,i} = 0
+            wx, wy, wz, cos_theta = cosine_direction(rng.uniform_at(base, DIM_DIRECTION),
+                                                     rng.uniform_at(base, DIM_DIRECTION + 1), nx, ny, nz)
+            fs = face_scale[f]
+            ox, oy, oz = offset_coord(px, nx, fs), offset_coord(py, ny, fs), offset_coord(pz, nz, fs)
+            orig[r, 0], orig[r, 1], orig[r, 2] = ox, oy, oz
+            dirs[r, 0], dirs[r, 1], dirs[r, 2] = wx, wy, wz
+            for c in range(3):
+                rho[r, c] = albedo[f, c]
+            # 4. its scene hit; one that leaves the scene is supported with L~ = 0
+            g = -1
+            if steps >= 4:
+                g, tg, _, _ = rtcore.intersect1(scene, f32, w32, addr, ox, oy, oz, wx, wy, wz)
+            if g >= 0 and (reflecting[g] or not scene_query):
+                cast[r] = True
+                t_scene[r] = tg
+            # 5. the BSDF half of MIS: the weighted emission of an emitter it hits
+            if g >= 0 and steps >= 5 and emissive[g]:
+                wg = emission_weight(normals[g, 0] * wx + normals[g, 1] * wy + normals[g, 2] * wz, two_sided[g],
+                                     pdf_area_face[g], tg, max(cos_theta, 0.0) * INV_PI, MIS)
+                for c in range(3):
+                    light[r, c] += albedo[f, c] * emission[g, c] * wg
+        if not (math.isfinite(light[r, 0]) and math.isfinite(light[r, 1]) and math.isfinite(light[r, 2])):
+            light[r, 0] = light[r, 1] = light[r, 2] = 0.0  # a NaN/Inf sample becomes a black one
+            bad += 1
+    return bad
+
+
+@numba.njit(cache=True, parallel=True)
+def trace_reconstruction_rays(scene, pixel, sample, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
+                              vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
+                              em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
+                              reflecting, emissive, scene_query, steps, light, orig, dirs, rho, cast, t_scene):
+    """Steps 1-``steps`` of the module docstring for R rays; returns how many direct-light samples were not finite.
+
+    scene: the RTCScene handle; pixel, sample [R] int64 (pixel index, random
+    stream); camera constants as :meth:`reuse_torch.camera.Camera.ray_constants`
+    with the origin cam_o [3]; scene tables as
+    :func:`reuse_torch.integrators.path._shading_tables`; reflecting,
+    emissive [F] bool; ``scene_query``: only rays that hit a reflecting face
+    are cast (README, Method M6.7). Outputs (written): light [R, 3] the
+    direct-light sample (a non-finite one is zeroed and counted); the
+    reconstruction ray orig, dirs [R, 3] and its c_{p,i} = rho [R, 3] (zeros:
+    no ray); cast [R] bool: query it against the disks; t_scene [R] its scene
+    hit distance where cast, else inf.
+    """
+    R = pixel.shape[0]
+    bad = 0
+    for b in numba.prange((R + BLOCK - 1) // BLOCK):
+        bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixel, sample, key, cam_o, width, height,
+                           tan_half, aspect, right, up, fwd, vertices, normals, albedo, emission, two_sided,
+                           pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission, em_two_sided,
+                           em_pdf_area, em_scale, reflecting, emissive, scene_query, steps, light, orig, dirs, rho,
+                           cast, t_scene)
+    return bad
