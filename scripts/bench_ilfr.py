@@ -91,12 +91,13 @@ TRACE_STEPS = ("camera ray + primary hit", "shading at x", "NEE shadow ray", "sc
 def trace_step_costs(scene, tracer, n: int, rays: int = 1 << 18, reps: int = 3) -> dict:
     """CPU ns per ray of each step of the fused pass-2 trace kernel: {step: ns}.
 
-    The kernel runs on the first ``rays`` rays stopped after step 1, 2, ...,
-    5 (its ``steps`` argument), the five variants alternated ``reps`` times
-    (fastest of each counts); a step's cost is the difference to the variant
-    before it.
+    The kernel runs on ``rays`` rays of pixels spread evenly over the image,
+    stopped after step 1, 2, ..., 5 (its ``steps`` argument), the five
+    variants alternated ``reps`` times (fastest of each counts); a step's
+    cost is the difference to the variant before it.
     """
-    pixels = np.arange(min(scene.camera.num_pixels, max(1, rays // n)))
+    P = scene.camera.num_pixels
+    pixels = np.arange(0, P, max(1, P // max(1, rays // n)))
     key = rng.stream_key(1, rng.PASS_RECONSTRUCT)
     best = np.full(pass2_kernel.ALL_STEPS + 1, np.inf)
     best[0] = 0.0
