@@ -5,7 +5,10 @@ Every method renders each scene (default: the built-in ``indirect_room``,
 where every visible pixel is lit indirectly, and the Cornell box) at a few
 budgets in this process, on all of the machine's cores, interleaved (each
 method's smallest budget, then the next), so that the machine's drift
-over minutes does not fall on one method. RMSE of the full
+over minutes does not fall on one method. With ``--repeats K`` the whole
+interleaved sequence runs K times and each point keeps its fastest time
+(``time_max_s``: its slowest); a repeat must reproduce the first image's
+errors exactly (same seeds), or the script stops. RMSE of the full
 image and of the indirect layer is measured against a high-spp path-traced
 reference, rendered as two halves with different seeds: their difference
 estimates the reference's own noise, which is subtracted from each MSE
@@ -19,6 +22,7 @@ curve (extrapolated past its last point at the Monte Carlo rate RMSE ~ t^-1/2),
 divided by the path tracer's time; the goal is <= 0.5.
 
     python scripts/bench_time_vs_error.py            # 256x256, ref 1024 spp: ~10 min on 2 cores
+    python scripts/bench_time_vs_error.py --repeats 2  # every point twice, the fastest counts: ~20 min
     python scripts/bench_time_vs_error.py --quick    # 64x64: ~1-2 min
     python scripts/bench_time_vs_error.py --scenes indirect_room --spp 16 64 --n 32 128 --no-mitsuba
 """
@@ -61,6 +65,7 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--m1", type=int, default=1, help="adaptive: M_1 stage-1 samples per pixel")
     ap.add_argument("--mbar2", type=float, default=3.0, help="adaptive: Mbar_2 mean stage-2 samples per pixel")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=1, help="run every point K times, keep the fastest (>= 1)")
     ap.add_argument("--no-mitsuba", action="store_true", help="leave Mitsuba out even when it is importable")
     ap.add_argument("--settle", type=float, default=2.0, help="seconds to wait after each Mitsuba render")
     ap.add_argument("--out", default="results/time_vs_error")
@@ -73,6 +78,8 @@ def parse(argv=None) -> argparse.Namespace:
             setattr(args, k, size[k])
     if args.ref_spp < 2:
         ap.error("--ref-spp must be >= 2 (two halves)")
+    if args.repeats < 1:
+        ap.error("--repeats must be >= 1")
     return args
 
 
@@ -125,24 +132,41 @@ def run_scene(name: str, args, log) -> list[dict]:
     # interleaved (budget i of every method, then budget i + 1): the machine's drift over minutes falls on all methods
     # alike instead of on whichever ran in a slow phase; the rows are reported grouped by method
     runs = [r for group in zip_longest(pt, uniform, adaptive) for r in group if r is not None]
-    rows = []
-    for method, rate, budget, fn in runs:
-        r = fn()
-        rows.append({"scene": name, "method": method, "rate": rate, "budget": budget, "time_s": float(r.metadata["time_s"]),
-                     **errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)})
-        log(_fmt(rows[-1]))
-    rows.sort(key=lambda row: (METHODS.index(row["method"]), row["rate"]))
     if not args.no_mitsuba and mts.available():
-        for s in args.spp:
-            try:
-                img, t = mts.render(scene, s, seed=args.seed + s)
-            except ValueError as e:  # a scene Mitsuba cannot express (two-sided emitters)
-                log(f"{name}: Mitsuba skipped: {e}")
-                break
-            time.sleep(args.settle)  # Mitsuba's pool threads spin for a while after a render
-            rows.append({"scene": name, "method": MITSUBA, "rate": s, "budget": f"{s} spp", "time_s": float(t), **errors(img, None, ref)})
-            log(_fmt(rows[-1]))
-    return rows
+        runs += [(MITSUBA, s, f"{s} spp", lambda s=s: mts.render(scene, s, seed=args.seed + s)) for s in args.spp]
+    points: dict = {}
+    no_mitsuba = False
+    for _ in range(args.repeats):
+        for method, rate, budget, fn in runs:
+            if method == MITSUBA:
+                if no_mitsuba:
+                    continue
+                try:
+                    img, t = fn()
+                except ValueError as e:  # a scene Mitsuba cannot express (two-sided emitters)
+                    log(f"{name}: Mitsuba skipped: {e}")
+                    no_mitsuba = True
+                    continue
+                time.sleep(args.settle)  # Mitsuba's pool threads spin for a while after a render
+                err = errors(img, None, ref)
+            else:
+                r = fn()
+                t, err = float(r.metadata["time_s"]), errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)
+            row = _keep_fastest(points, {"scene": name, "method": method, "rate": rate, "budget": budget,
+                                         "time_s": float(t), "time_max_s": float(t), **err})
+            log(_fmt({**row, "time_s": float(t)}))
+    return sorted(points.values(), key=lambda row: (METHODS.index(row["method"]), row["rate"]))
+
+
+def _keep_fastest(points: dict, row: dict) -> dict:
+    """Merge a repeat into ``points`` [(scene, method, rate) -> row]: fastest and slowest time; same errors or stop."""
+    key = (row["scene"], row["method"], row["rate"])
+    old = points.setdefault(key, row)
+    if old is not row:
+        if (old["rmse"], old["rmse_indirect"]) != (row["rmse"], row["rmse_indirect"]) and row["method"] != MITSUBA:
+            raise SystemExit(f"{key}: a repeat changed the image (RMSE {old['rmse']} -> {row['rmse']}): not reproducible")
+        old["time_s"], old["time_max_s"] = min(old["time_s"], row["time_s"]), max(old["time_max_s"], row["time_s"])
+    return old
 
 
 def _fmt(row: dict) -> str:
@@ -185,16 +209,18 @@ def verdicts(rows: list[dict]) -> list[str]:
 
 
 def table(rows: list[dict]) -> str:
-    out = ["| scene | method | budget | time (s) | RMSE | RMSE indirect |", "|---|---|---|---|---|---|"]
+    out = ["| scene | method | budget | time (s), fastest | slowest | RMSE | RMSE indirect |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         ind = "-" if not math.isfinite(r["rmse_indirect"]) else f"{r['rmse_indirect']:.5f}"
-        out.append(f"| {r['scene']} | {r['method']} | {r['budget']} | {r['time_s']:.2f} | {r['rmse']:.5f} | {ind} |")
+        out.append(f"| {r['scene']} | {r['method']} | {r['budget']} | {r['time_s']:.2f} | {r.get('time_max_s', r['time_s']):.2f} "
+                   f"| {r['rmse']:.5f} | {ind} |")
     return "\n".join(out)
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     fig = Figure(figsize=(10, 4.4 * len(scenes)), dpi=110, layout="constrained")
@@ -209,6 +235,10 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
                     ax.plot([p["time_s"] for p in pts], [p[key] for p in pts], "o-", label=method)
             ax.set_xscale("log")
             ax.set_yscale("log")
+            for axis in (ax.xaxis, ax.yaxis):  # ticks at 1, 2, 5 x 10^k in plain numbers (log minor labels overlap)
+                axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+                axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                axis.set_minor_formatter(NullFormatter())
             ax.set_xlabel("render time (s)")
             ax.set_ylabel(f"RMSE, {what}")
             ax.set_title(f"{scene}: {what}", fontsize=10)
@@ -237,7 +267,8 @@ def main(argv=None) -> int:
     w.writerows(rows)
     atomic_write_text(out / "time_vs_error.csv", buf.getvalue())
     settings = (f"{args.res}x{args.res}, reference: path tracer {args.ref_spp} spp (two halves, noise subtracted), "
-                f"seed {args.seed}, ILFR uniform M_p = {args.mp}, adaptive M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}")
+                f"seed {args.seed}, ILFR uniform M_p = {args.mp}, adaptive M_1 = {args.m1} + Mbar_2 = {args.mbar2:g}"
+                + (f", fastest of {args.repeats} interleaved runs" if args.repeats > 1 else ""))
     lines = verdicts(rows)
     cmd = "python scripts/bench_time_vs_error.py " + " ".join(sys.argv[1:] if argv is None else argv)
     atomic_write_text(out / "time_vs_error.md", f"`{cmd.strip()}` ({settings})\n\n{table(rows)}\n\n" + "\n".join(lines) + "\n")

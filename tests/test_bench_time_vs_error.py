@@ -1,0 +1,49 @@
+"""scripts/bench_time_vs_error.py's bookkeeping: repeats keep each point's fastest time and must reproduce it."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "bench_time_vs_error.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_time_vs_error", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _row(bench, t, rmse=0.1, method=None):
+    return {"scene": "s", "method": method or bench.PT, "rate": 16, "budget": "16 spp", "time_s": t, "time_max_s": t,
+            "rmse": rmse, "rmse_indirect": rmse / 2}
+
+
+def test_repeats_keep_the_fastest_and_the_slowest_time(bench):
+    points: dict = {}
+    for t in (3.0, 2.0, 5.0):
+        bench._keep_fastest(points, _row(bench, t))
+    (row,) = points.values()
+    assert (row["time_s"], row["time_max_s"]) == (2.0, 5.0)
+
+
+def test_a_repeat_with_another_image_stops_the_bench(bench):
+    points: dict = {}
+    bench._keep_fastest(points, _row(bench, 1.0))
+    with pytest.raises(SystemExit, match="not reproducible"):
+        bench._keep_fastest(points, _row(bench, 1.0, rmse=0.2))
+    # Mitsuba's own seeding is not ours to check: its repeats only merge their times
+    bench._keep_fastest(points, _row(bench, 1.0, method=bench.MITSUBA))
+    bench._keep_fastest(points, _row(bench, 0.5, rmse=0.3, method=bench.MITSUBA))
+    assert points["s", bench.MITSUBA, 16]["time_s"] == 0.5
+
+
+def test_the_verdict_interpolates_on_the_log_log_curve(bench):
+    pts = [{"time_s": 1.0, "rmse": 0.4}, {"time_s": 4.0, "rmse": 0.2}]
+    assert bench.time_to_reach(pts, 0.2, "rmse") == pytest.approx(4.0)
+    assert bench.time_to_reach(pts, 0.1, "rmse") == pytest.approx(16.0)  # past the last point at t^-1/2
+    assert bench.time_to_reach(pts, 0.2828427, "rmse") == pytest.approx(2.0, rel=1e-5)
