@@ -17,7 +17,7 @@ Everything is measured in one run, on one machine state (README, Method M13):
    N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
 4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
    N = 64 and N from 64 to 1024 at 128x128, as ns per ray per core (linear
-   scaling: a flat column).
+   scaling: a flat column), the grid timed twice in turn, fastest counts.
 
     python scripts/bench_ilfr.py [--scenes cornell_box boxes_room] [--res 256] [--n 512] [--mp 4]
                                  [--memory] [--scaling] [--json out.json]
@@ -177,21 +177,32 @@ def memory_row(res: int, mp: int, n: int) -> dict:
             "peak_rss_GB": peak_rss_gb()}
 
 
-def scaling_rows(mp: int, scene_name: str = "cornell_box") -> list[dict]:
-    """Pass-2 time over P x N: P = 64^2 .. 512^2 at N = 64, and N = 64 .. 1024 at 128^2."""
+def scaling_rows(mp: int, scene_name: str = "cornell_box", repeats: int = 2) -> list[dict]:
+    """Pass-2 time over P x N: P = 64^2 .. 512^2 at N = 64, and N = 64 .. 1024 at 128^2.
+
+    Every point's disks are built first; then the whole grid is timed
+    ``repeats`` times in turn and each point keeps its fastest run, so that a
+    slow phase of the machine does not fall on one part of the grid.
+    """
     grid = [(r, 64) for r in (64, 128, 256, 512)] + [(128, n) for n in (128, 256, 512, 1024)]
-    rows = []
+    points = []
     for res, n in grid:
         scene = get_scene(scene_name, res, res)
         tracer = Tracer(scene)
         samples = sample_indirect(scene, tracer, np.where(indirect_mask(scene, tracer), mp, 0), seed=1)
-        disks = Disks.build(samples, scene.epsilon)
-        with Timer() as t:
-            rec = reconstruct(scene, tracer, disks, n, seed=1)
-        rows.append({"res": res, "n": n, "rays": rec.rays, "pass2_s": t.wall, "pass2_cpu_s": t.cpu,
-                     "cpu_ns_per_ray": t.cpu * 1e9 / rec.rays, "peak_rss_GB": peak_rss_gb()})
-        print(f"  {res:4d}x{res:<4d} N={n:5d}: P x N = {rec.rays:10d} rays, pass 2 {t.wall:7.2f} s wall, "
-              f"{t.cpu:7.2f} s CPU = {rows[-1]['cpu_ns_per_ray']:5.0f} CPU ns/ray", flush=True)
+        points.append((res, n, scene, tracer, Disks.build(samples, scene.epsilon)))
+    best = [(np.inf, np.inf, 0)] * len(points)
+    for _ in range(repeats):
+        for i, (res, n, scene, tracer, disks) in enumerate(points):
+            with Timer() as t:
+                rec = reconstruct(scene, tracer, disks, n, seed=1)
+            best[i] = min(best[i], (t.cpu, t.wall, rec.rays))
+    rows = []
+    for (res, n, *_), (cpu, wall, rays) in zip(points, best):
+        rows.append({"res": res, "n": n, "rays": rays, "pass2_s": wall, "pass2_cpu_s": cpu,
+                     "cpu_ns_per_ray": cpu * 1e9 / rays, "peak_rss_GB": peak_rss_gb()})
+        print(f"  {res:4d}x{res:<4d} N={n:5d}: P x N = {rays:10d} rays, pass 2 {wall:7.2f} s wall, "
+              f"{cpu:7.2f} s CPU = {rows[-1]['cpu_ns_per_ray']:5.0f} CPU ns/ray (fastest of {repeats})", flush=True)
     return rows
 
 
