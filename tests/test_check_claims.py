@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -11,17 +10,15 @@ import pytest
 
 from reuse_torch.io import write_exr
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "check_claims.py"
+from .script_loader import load_script
+
 COLUMNS = ["experiment", "method", "sampler", "seed", "mp", "n", "samples_spent", "time_s", "rmse", "rmse_indirect",
            "status", "run_id", "point_id"]
 
 
 @pytest.fixture(scope="module")
 def claims():
-    spec = importlib.util.spec_from_file_location("check_claims", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("check_claims")
 
 
 def fig3_folder(root: Path, adaptive_noise: float, seeds: int = 12) -> Path:

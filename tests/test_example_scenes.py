@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -12,16 +11,15 @@ import torch
 from reuse_torch.integrators.path import render_path
 from reuse_torch.scene import load_scene
 
+from .script_loader import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENES_DIR = ROOT / "configs" / "scenes"
 SCENES = sorted(SCENES_DIR.glob("*.yaml"))
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("make_example_scenes", ROOT / "scripts" / "make_example_scenes.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("make_example_scenes")
 
 
 def test_the_examples_are_there():
