@@ -135,27 +135,30 @@ def run_scene(name: str, args, log) -> list[dict]:
     if not args.no_mitsuba and mts.available():
         runs += [(MITSUBA, s, f"{s} spp", lambda s=s: mts.render(scene, s, seed=args.seed + s)) for s in args.spp]
     points: dict = {}
-    no_mitsuba = False
     for _ in range(args.repeats):
         for method, rate, budget, fn in runs:
-            if method == MITSUBA:
-                if no_mitsuba:
-                    continue
-                try:
-                    img, t = fn()
-                except ValueError as e:  # a scene Mitsuba cannot express (two-sided emitters)
-                    log(f"{name}: Mitsuba skipped: {e}")
-                    no_mitsuba = True
-                    continue
-                time.sleep(args.settle)  # Mitsuba's pool threads spin for a while after a render
-                err = errors(img, None, ref)
-            else:
-                r = fn()
-                t, err = float(r.metadata["time_s"]), errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)
+            try:
+                t, err = _measure(fn, method, ref, args.settle)
+            except ValueError as e:  # a scene Mitsuba cannot express (two-sided emitters): drop its runs
+                if method != MITSUBA:
+                    raise
+                log(f"{name}: Mitsuba skipped: {e}")
+                runs = [r for r in runs if r[0] != MITSUBA]
+                break
             row = _keep_fastest(points, {"scene": name, "method": method, "rate": rate, "budget": budget,
-                                         "time_s": float(t), "time_max_s": float(t), **err})
-            log(_fmt({**row, "time_s": float(t)}))
+                                         "time_s": t, "time_max_s": t, **err})
+            log(_fmt({**row, "time_s": t}))
     return sorted(points.values(), key=lambda row: (METHODS.index(row["method"]), row["rate"]))
+
+
+def _measure(fn, method: str, ref: dict, settle: float) -> tuple[float, dict]:
+    """(time s, errors) of one render ``fn``: ours return a Render, Mitsuba an (image, time) pair."""
+    if method == MITSUBA:
+        img, t = fn()
+        time.sleep(settle)  # Mitsuba's pool threads spin for a while after a render
+        return float(t), errors(img, None, ref)
+    r = fn()
+    return float(r.metadata["time_s"]), errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)
 
 
 def _keep_fastest(points: dict, row: dict) -> dict:

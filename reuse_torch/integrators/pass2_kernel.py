@@ -83,7 +83,7 @@ def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_hal
             for c in range(3):
                 light[r, c] += albedo[f, c] * em_emission[e, c] * k
         # the reconstruction ray: f cos / pdf = rho, so its throughput is the albedo (no roulette)
-        if max(albedo[f, 0], albedo[f, 1], albedo[f, 2]) > 0.0:  # a black surface: no ray, c_{p,i} = 0
+        if reflecting[f]:  # a black surface: no ray, c_{p,i} = 0
             wx, wy, wz, cos_theta = cosine_direction(rng.uniform_at(base, DIM_DIRECTION),
                                                      rng.uniform_at(base, DIM_DIRECTION + 1), nx, ny, nz)
             fs = face_scale[f]
