@@ -103,10 +103,11 @@ def _half_area_of(lo, hi):
 def test_sah_build_splits_where_the_brute_force_sah_does(tied):
     """The presorted SAH build against the definition: at the root and at its children, the left child holds the
     first k disks by centroid on one axis (ties by disk index), with the axis and k (>= half a leaf per side) of least
-    area(left) k + area(right) (m - k); the boxes hold their disks, the leaves tile the slots."""
-    from reuse_torch.reuse.bvh import LEAF_SIZE, disk_bounds
+    area(left) k + area(right) (m - k), at every node (the top levels are split alone, the subtrees below them in
+    parallel); the boxes hold their disks, the leaves tile the slots."""
+    from reuse_torch.reuse.bvh import BUILD_TOP_LEVELS, LEAF_SIZE, disk_bounds
 
-    h, n, r, rng = random_disks(7, m=300)
+    h, n, r, rng = random_disks(7, m=600)
     if tied:  # a wall: every centroid shares z, and x takes 5 values, as on axis-aligned geometry
         h[:, 2] = 0.5
         h[:, 0] = rng.integers(0, 5, len(h)) / 4.0
@@ -127,8 +128,9 @@ def test_sah_build_splits_where_the_brute_force_sah_does(tied):
                     best = (cost, set(a.tolist()))
         return best[1]
 
-    for node in (0, bvh.left[0], bvh.right[0]):
-        assert bvh.left[node] >= 0
+    internal = np.flatnonzero(bvh.left >= 0)
+    assert len(internal) > 2 ** (BUILD_TOP_LEVELS + 1)  # below the serial top levels, subtrees built in parallel
+    for node in internal:
         assert _subtree_disks(bvh, bvh.left[node]) == best_split(_subtree_disks(bvh, node))
     assert np.array_equal(np.sort(bvh.disk_index), np.arange(len(h)))
     leaves = np.flatnonzero(bvh.left < 0)
@@ -440,6 +442,26 @@ def test_torch_inputs_accepted():
     res = query_disks(build_disk_bvh(*map(torch.from_numpy, (h, n, r))), torch.from_numpy(x), torch.from_numpy(w), EPS)
     for a, b in zip(res, ref):
         np.testing.assert_array_equal(a, b)
+
+
+def test_bvh_build_is_the_same_for_any_thread_count():
+    """The subtrees below the top levels are built in parallel into reserved node ranges, then packed: the arrays
+    must not depend on how the subtrees were dealt to the threads."""
+    h, n, r, _ = random_disks(9, m=20000)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        serial = build_disk_bvh(h, n, r)
+    finally:
+        numba.set_num_threads(threads)
+    assert threads > 1
+    parallel = build_disk_bvh(h, n, r)
+    for a, b in zip(serial, parallel):
+        assert np.array_equal(a, b)
+    leaves = parallel.left < 0
+    assert (parallel.left[~leaves] > np.flatnonzero(~leaves)).all()  # children after parents: what refit relies on
+    assert np.array_equal(np.sort(np.concatenate([parallel.left[~leaves], parallel.right[~leaves]])),
+                          np.arange(1, len(parallel.left)))  # every node but the root is a child exactly once
 
 
 def test_deterministic_across_runs_threads_and_batches():

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -102,15 +103,14 @@ def disk_bounds(centres: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> 
 def _half_area(lo, hi, seg, out, reverse):
     """out[i] = half the surface area of the box around disks seg[0..i] (or seg[i..] if reverse)."""
     m = seg.shape[0]
-    bl = np.full(3, np.inf)
-    bh = np.full(3, -np.inf)
+    lx = ly = lz = np.inf
+    hx = hy = hz = -np.inf
     for j in range(m):
         i = m - 1 - j if reverse else j
         d = seg[i]
-        for a in range(3):
-            bl[a] = min(bl[a], lo[d, a])
-            bh[a] = max(bh[a], hi[d, a])
-        ex, ey, ez = bh[0] - bl[0], bh[1] - bl[1], bh[2] - bl[2]
+        lx, ly, lz = min(lx, lo[d, 0]), min(ly, lo[d, 1]), min(lz, lo[d, 2])
+        hx, hy, hz = max(hx, hi[d, 0]), max(hy, hi[d, 1]), max(hz, hi[d, 2])
+        ex, ey, ez = hx - lx, hy - ly, hz - lz
         out[i] = ex * ey + ey * ez + ez * ex
 
 
@@ -125,17 +125,18 @@ def _sah_split(lo, hi, lists, s, e, half_leaf, median, left_a, right_a, side, tm
     area(left) n_left + area(right) n_right, areas of the exact disk boxes.
     With ``median``, the split is the middle of the chosen axis (bounds the depth).
     The other two lists are then partitioned stably, left disks first.
-    left_a, right_a [M] float, side [M] bool, tmp [M] int: scratch.
+    left_a, right_a [M] float, side [M] bool, tmp [M] int: scratch, used at s:e only (so disjoint
+    segments may be split at the same time).
     """
     m = e - s
     best_cost, best_axis, best_k = np.inf, 0, m // 2
     for axis in range(3):
         seg = lists[axis, s:e]
-        _half_area(lo, hi, seg, left_a[:m], False)
-        _half_area(lo, hi, seg, right_a[:m], True)
+        _half_area(lo, hi, seg, left_a[s:e], False)
+        _half_area(lo, hi, seg, right_a[s:e], True)
         lo_k, hi_k = (m // 2, m // 2 + 1) if median else (half_leaf, m - half_leaf + 1)
         for k in range(lo_k, hi_k):  # left = the first k disks
-            cost = left_a[k - 1] * k + right_a[k] * (m - k)
+            cost = left_a[s + k - 1] * k + right_a[s + k] * (m - k)
             if cost < best_cost:
                 best_cost, best_axis, best_k = cost, axis, k
     for i in range(s, e):
@@ -147,12 +148,12 @@ def _sah_split(lo, hi, lists, s, e, half_leaf, median, left_a, right_a, side, tm
         for i in range(s, e):
             d = lists[axis, i]
             if side[d]:
-                tmp[n_left] = d
+                tmp[s + n_left] = d
                 n_left += 1
             else:
-                tmp[n_right] = d
+                tmp[s + n_right] = d
                 n_right += 1
-        lists[axis, s:e] = tmp[:m]
+        lists[axis, s:e] = tmp[s:e]
     return s + best_k
 
 
@@ -172,36 +173,29 @@ def _empty_box(node_lo, node_hi, node):
 
 
 @njit(cache=True)
-def _build_bvh(lo, hi, cent, leaf_size):
-    """Top-down SAH split (:func:`_sah_split`) over three presorted lists. Returns node arrays and the slot order.
+def _build_range(lo, hi, lists, task, leaf_size, stop_depth, base, nodes, scratch, frontier):
+    """Top-down SAH build (:func:`_sah_split`) of one subtree: ``task`` = (node, s, e, depth), the disks lists[:, s:e].
 
-    Sorting once per axis and partitioning the lists at each split gives the
-    SAH splits in O(M log M) in all, where sorting every node on three axes
-    took O(M log^2 M) (1.3 s at 262 k disks, half of the radii's time).
+    Children are numbered in pairs from ``base`` as they are made, depth first.
+    A node at depth ``stop_depth`` (>= 0) with more than leaf_size disks is
+    not built but appended to ``frontier`` [F, 4] as its own task. ``nodes``:
+    the node arrays (lo, hi, left, right, start, count), ``scratch``:
+    (left_a, right_a, side, tmp) of :func:`_sah_split`. Returns (next free node, tasks appended).
     """
-    m = lo.shape[0]
+    node_lo, node_hi, left, right, start, count = nodes
+    left_a, right_a, side, tmp = scratch
     half_leaf = max(1, (leaf_size + 1) // 2)  # every split leaves >= half_leaf disks per child
-    max_nodes = 2 * (m // half_leaf + 1) + 1
-    node_lo = np.empty((max_nodes, 3))
-    node_hi = np.empty((max_nodes, 3))
-    left = np.full(max_nodes, -1, np.int64)
-    right = np.full(max_nodes, -1, np.int64)
-    start = np.zeros(max_nodes, np.int64)
-    count = np.zeros(max_nodes, np.int64)
-    lists = np.empty((3, m), np.int64)  # the disks by centroid on each axis (stable: the build is deterministic)
-    for a in range(3):
-        lists[a] = np.argsort(cent[:, a], kind="mergesort")
     order = lists[0]  # any of the three: each node's disks fill the same segment of all of them
-    left_a, right_a, side, tmp = np.empty(m), np.empty(m), np.empty(m, np.bool_), np.empty(m, np.int64)
-    st_node = np.empty(STACK, np.int64)
-    st_s = np.empty(STACK, np.int64)
-    st_e = np.empty(STACK, np.int64)
-    st_d = np.zeros(STACK, np.int64)
-    st_node[0], st_s[0], st_e[0] = 0, 0, m
-    sp, n_nodes = 1, 1
+    st = np.empty((STACK, 4), np.int64)
+    st[0] = task
+    sp, n_nodes, n_front = 1, base, 0
     while sp > 0:
         sp -= 1
-        node, s, e, depth = st_node[sp], st_s[sp], st_e[sp], st_d[sp]
+        node, s, e, depth = st[sp, 0], st[sp, 1], st[sp, 2], st[sp, 3]
+        if depth == stop_depth and e - s > leaf_size:
+            frontier[n_front] = st[sp]
+            n_front += 1
+            continue
         _empty_box(node_lo, node_hi, node)
         for i in range(s, e):
             _grow_box(node_lo, node_hi, node, lo, hi, order[i])
@@ -212,11 +206,80 @@ def _build_bvh(lo, hi, cent, leaf_size):
         lchild, rchild = n_nodes, n_nodes + 1
         n_nodes += 2
         left[node], right[node] = lchild, rchild
-        st_node[sp], st_s[sp], st_e[sp], st_d[sp] = rchild, mid, e, depth + 1
-        st_node[sp + 1], st_s[sp + 1], st_e[sp + 1], st_d[sp + 1] = lchild, s, mid, depth + 1
+        st[sp, 0], st[sp, 1], st[sp, 2], st[sp, 3] = rchild, mid, e, depth + 1
+        st[sp + 1, 0], st[sp + 1, 1], st[sp + 1, 2], st[sp + 1, 3] = lchild, s, mid, depth + 1
         sp += 2
-    return (node_lo[:n_nodes].copy(), node_hi[:n_nodes].copy(), left[:n_nodes].copy(),
-            right[:n_nodes].copy(), start[:n_nodes].copy(), count[:n_nodes].copy(), order.copy())
+    return n_nodes, n_front
+
+
+#: the build splits the top levels alone, then builds the (up to 2^BUILD_TOP_LEVELS) subtrees below them in parallel
+BUILD_TOP_LEVELS = 3
+
+
+@njit(parallel=True, cache=True)
+def _build_bvh(lo, hi, cent, leaf_size, threads):
+    """SAH BVH of disk boxes lo, hi [M, 3] with centroids cent [M, 3]. Returns node arrays and the slot order.
+
+    Sorting once per axis and partitioning the lists at each split gives the
+    SAH splits in O(M log M) in all, where sorting every node on three axes
+    took O(M log^2 M). The top BUILD_TOP_LEVELS levels are split alone; the
+    subtrees below them are built in parallel, each into its own reserved
+    range of nodes, dealt to ``threads`` work items, and the ranges are then
+    packed together. The tree (its splits, boxes, leaves and child order) is
+    the one a serial build makes; only the node numbers differ, and no
+    traversal depends on them.
+    """
+    m = lo.shape[0]
+    half_leaf = max(1, (leaf_size + 1) // 2)
+    n_top_max = 1 << (BUILD_TOP_LEVELS + 1)
+    cap = 2 * (m // half_leaf + 1) + 2 * n_top_max + 1  # the serial bound plus one reserve per subtree
+    nodes = (np.empty((cap, 3)), np.empty((cap, 3)), np.full(cap, -1, np.int64), np.full(cap, -1, np.int64),
+             np.zeros(cap, np.int64), np.zeros(cap, np.int64))
+    lists = np.empty((3, m), np.int64)  # the disks by centroid on each axis (stable: the build is deterministic)
+    for a in prange(3):
+        lists[a] = np.argsort(cent[:, a], kind="mergesort")
+    scratch = (np.empty(m), np.empty(m), np.empty(m, np.bool_), np.empty(m, np.int64))
+    frontier = np.empty((n_top_max, 4), np.int64)
+    root = np.zeros(4, np.int64)
+    root[2] = m
+    n_top, n_front = _build_range(lo, hi, lists, root, leaf_size, BUILD_TOP_LEVELS, 1, nodes, scratch, frontier)
+    # subtree t gets nodes base[t] .. base[t] + 2 (disks // half_leaf + 1) (its root is numbered already)
+    base = np.empty(n_front + 1, np.int64)
+    base[0] = n_top
+    for t in range(n_front):
+        base[t + 1] = base[t] + 2 * ((frontier[t, 2] - frontier[t, 1]) // half_leaf + 1)
+    end = base[1:].copy()
+    # largest subtrees first, dealt to the threads in turn
+    by_size = np.argsort(-(frontier[:n_front, 2] - frontier[:n_front, 1]), kind="mergesort")
+    unused = np.empty((1, 4), np.int64)
+    for w in prange(threads):
+        for q in range(w, n_front, threads):
+            t = by_size[q]
+            end[t], _ = _build_range(lo, hi, lists, frontier[t], leaf_size, -1, base[t], nodes, scratch, unused)
+    return _pack_ranges(nodes, n_top, base, end) + (lists[0].copy(),)
+
+
+@njit(cache=True)
+def _pack_ranges(nodes, n_top, base, end):
+    """The node arrays with nodes 0..n_top and the ranges base[t]..end[t] packed in that order, links renumbered."""
+    node_lo, node_hi, left, right, start, count = nodes
+    new = np.arange(node_lo.shape[0])
+    n = n_top
+    for t in range(base.shape[0] - 1):
+        for i in range(base[t], end[t]):
+            new[i] = n + i - base[t]
+        n += end[t] - base[t]
+    out = (np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+           np.empty(n, np.int64))
+    for t in range(-1, base.shape[0] - 1):
+        lo_i, hi_i = (0, n_top) if t < 0 else (base[t], end[t])
+        for i in range(lo_i, hi_i):
+            j = new[i]
+            out[0][j], out[1][j] = node_lo[i], node_hi[i]
+            out[2][j] = new[left[i]] if left[i] >= 0 else -1
+            out[3][j] = new[right[i]] if right[i] >= 0 else -1
+            out[4][j], out[5][j] = start[i], count[i]
+    return out
 
 
 def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskBVH:
@@ -235,7 +298,7 @@ def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskB
         z3, z1 = np.zeros((0, 3)), np.zeros(0, np.int64)
         return DiskBVH(z3, z3, z1, z1, z1, z1, z3, z3, np.zeros(0), z1)
     lo, hi = disk_bounds(h, n, r)
-    node_lo, node_hi, left, right, start, count, order = _build_bvh(lo, hi, h, int(leaf_size))
+    node_lo, node_hi, left, right, start, count, order = _build_bvh(lo, hi, h, int(leaf_size), numba.get_num_threads())
     return DiskBVH(node_lo, node_hi, left, right, start, count,
                    np.ascontiguousarray(h[order]), np.ascontiguousarray(n[order]),
                    np.ascontiguousarray(r[order]), order.astype(np.int64))

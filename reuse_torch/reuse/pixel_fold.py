@@ -40,6 +40,7 @@ from numba import njit, prange
 from ..numba_math import luminance3
 from .bvh import CHUNK, collect_hits, hit_buffer
 from .disk_query import _F, HIT_CAP, NUM_COUNTERS, SMALL_SURFACE_LIMIT, _select_surface, _sorted_hits
+from .morton import morton_order
 
 
 @njit(cache=True, inline="always")
@@ -239,59 +240,28 @@ ORDER_BITS = 5
 
 
 @njit(cache=True)
-def _spread3(v):
-    """The bits of v (< 2^10) spread to every third bit, for a Morton code."""
-    out = 0
-    for b in range(10):
-        out |= ((v >> b) & 1) << (3 * b)
-    return out
-
-
-@njit(cache=True)
 def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     """The cast rays (indices into [R]) in the Morton order of where they meet the disks (README, Method M6.4).
 
     A ray's point is the middle of its depth band (its origin when the band
-    is open): x + t_mid w. The points are quantised to 2^bits cells per axis
-    of their bounding box and ordered by a stable counting sort on the
-    interleaved cell index. Rays that meet the same part of the scene then
-    run one after the other and share the BVH nodes and disks in cache; the
-    order changes only the speed, never an answer.
+    is open): x + t_mid w, ordered by :func:`~.morton.morton_order` over
+    2^bits cells per axis of the points' bounding box. Rays that meet the
+    same part of the scene then run one after the other and share the BVH
+    nodes and disks in cache; the order changes only the speed, never an answer.
     """
     R = orig.shape[0]
     pts = np.empty((R, 3))
     idx = np.empty(R, np.int64)
     m = 0
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
     for r in range(R):
         if not cast[r]:
             continue
         t = band[r, 0] if not np.isfinite(band[r, 1]) else 0.5 * (band[r, 0] + band[r, 1])
         for a in range(3):
             pts[m, a] = orig[r, a] + t * dirs[r, a]
-            lo[a], hi[a] = min(lo[a], pts[m, a]), max(hi[a], pts[m, a])
         idx[m] = r
         m += 1
-    cells = 1 << bits
-    key = np.zeros(m, np.int64)
-    for i in range(m):
-        code = 0
-        for a in range(3):
-            ext = hi[a] - lo[a]
-            c = int((pts[i, a] - lo[a]) / ext * cells) if ext > 0.0 else 0
-            code |= _spread3(min(max(c, 0), cells - 1)) << a
-        key[i] = code
-    start = np.zeros(cells ** 3 + 1, np.int64)
-    for i in range(m):
-        start[key[i] + 1] += 1
-    for c in range(cells ** 3):
-        start[c + 1] += start[c]
-    out = np.empty(m, np.int64)
-    for i in range(m):
-        out[start[key[i]]] = idx[i]
-        start[key[i]] += 1
-    return out
+    return idx[:m][morton_order(pts[:m], bits)]
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 
 from .buffers import as_f64
 from .bvh import DiskBVH, build_disk_bvh, query_disks_segments, refit_disk_bvh
+from .morton import morton_order
 
 K_NEIGHBOURS = 12
 ANISOTROPY = 3.0
@@ -47,6 +48,8 @@ _KNN_MAX_CAND = 1024
 #: Euclidean candidates of the first round beyond k (of k + 4, + 8, 2k + 4, 3k + 4 the fastest on 254 k samples:
 #: few rows need the 4x second round)
 _KNN_FIRST_EXTRA = 8
+#: Morton cells per axis (2^bits) of the KNN queries' order
+KNN_ORDER_BITS = 5
 
 
 @njit(cache=True, inline="always")
@@ -133,9 +136,11 @@ def knn_radii(centres, normals, k: int = K_NEIGHBOURS, anisotropy: float = ANISO
         return np.zeros(0)
     k = min(int(k), m)
     a2m1 = float(anisotropy) ** 2 - 1.0
-    tree = cKDTree(h)
+    # the sliding-midpoint tree builds 2x faster than the balanced one and queries as fast; the Morton
+    # order of the queries (README, Method M6.2) makes consecutive ones share tree nodes: -35 % query time
+    tree = cKDTree(h, balanced_tree=False, compact_nodes=False)
     out = np.empty(m)
-    rows, n_cand = np.arange(m), min(m, k + _KNN_FIRST_EXTRA)
+    rows, n_cand = morton_order(h, KNN_ORDER_BITS), min(m, k + _KNN_FIRST_EXTRA)
     while len(rows):
         r, d, unsure = _knn_rows(tree, h, n, rows, k, n_cand, a2m1)
         out[rows] = r
