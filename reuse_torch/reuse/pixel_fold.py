@@ -278,25 +278,33 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     n_chunks = (Q + CHUNK - 1) // CHUNK
     for t in prange(threads):
         cap = HIT_CAP
-        scratch = _ray_scratch(cap)
+        hits, k_z, k_pos, sd, sback, sid = _ray_scratch(cap)
         arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
         counters = np.zeros(NUM_COUNTERS, np.int64)
-        disk, ray, w = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap)
         for c in range(t, n_chunks, threads):
             for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
+                # the steps of _query_into, written out: a call that passes the scratch costs 10 % of the query
                 r = order[i]
-                while True:
-                    n_out, nh = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                            dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk,
-                                            ray, w, 0)
-                    if nh <= cap:
-                        break
-                    cap = _pow2_at_least(nh)  # re-run with room for every hit, as query_disks does
-                    scratch = _ray_scratch(cap)
-                    disk, ray, w = _grown(disk, cap), _grown(ray, cap), _grown(w, cap)
-                ray_hits[r], ent_n[r] = nh, n_out
-                for e in range(min(n_out, E)):
-                    ent_disk[r, e], ent_w[r, e] = disk[e], w[e]
+                ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
+                nh = collect_hits(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], hits)
+                while nh > cap:  # re-run with room for every hit, as query_disks does
+                    cap = _pow2_at_least(nh)
+                    hits, k_z, k_pos, sd, sback, sid = _ray_scratch(cap)
+                    nh = collect_hits(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], hits)
+                ray_hits[r] = nh
+                nk = _sorted_hits(nh, hits, bvh, k_z, k_pos, sd, sback, sid)
+                lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters)
+                if lo < 0:
+                    ent_n[r] = -1
+                    continue
+                n_out = 0
+                for k in range(lo, hi):
+                    if sback[k]:
+                        continue  # colour 0: in the normaliser, not in the output
+                    if n_out < E:
+                        ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
+                    n_out += 1
+                ent_n[r] = n_out
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
