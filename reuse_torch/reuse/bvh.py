@@ -243,37 +243,38 @@ def _build_bvh(lo, hi, cent, leaf_size, threads):
     root = np.zeros(4, np.int64)
     root[2] = m
     n_top, n_front = _build_range(lo, hi, lists, root, leaf_size, BUILD_TOP_LEVELS, 1, nodes, scratch, frontier)
-    # subtree t gets nodes base[t] .. base[t] + 2 (disks // half_leaf + 1) (its root is numbered already)
-    base = np.empty(n_front + 1, np.int64)
-    base[0] = n_top
+    # node ranges: 0 .. n_top for the top levels, then subtree t from base[t + 1], with room for
+    # 2 (disks // half_leaf + 1) nodes (its root is numbered already); its build sets end[t + 1]
+    base, end = np.empty(n_front + 1, np.int64), np.empty(n_front + 1, np.int64)
+    base[0], end[0], free = 0, n_top, n_top
     for t in range(n_front):
-        base[t + 1] = base[t] + 2 * ((frontier[t, 2] - frontier[t, 1]) // half_leaf + 1)
-    end = base[1:].copy()
+        base[t + 1] = end[t + 1] = free
+        free += 2 * ((frontier[t, 2] - frontier[t, 1]) // half_leaf + 1)
     # largest subtrees first, dealt to the threads in turn
     by_size = np.argsort(-(frontier[:n_front, 2] - frontier[:n_front, 1]), kind="mergesort")
     unused = np.empty((1, 4), np.int64)
     for w in prange(threads):
         for q in range(w, n_front, threads):
             t = by_size[q]
-            end[t], _ = _build_range(lo, hi, lists, frontier[t], leaf_size, -1, base[t], nodes, scratch, unused)
-    return _pack_ranges(nodes, n_top, base, end) + (lists[0].copy(),)
+            end[t + 1], _ = _build_range(lo, hi, lists, frontier[t], leaf_size, -1, base[t + 1], nodes, scratch,
+                                         unused)
+    return _pack_ranges(nodes, base, end) + (lists[0].copy(),)
 
 
 @njit(cache=True)
-def _pack_ranges(nodes, n_top, base, end):
-    """The node arrays with nodes 0..n_top and the ranges base[t]..end[t] packed in that order, links renumbered."""
+def _pack_ranges(nodes, base, end):
+    """The node arrays with the ranges base[t] .. end[t] [T] packed one after another, in order, links renumbered."""
     node_lo, node_hi, left, right, start, count = nodes
-    new = np.arange(node_lo.shape[0])
-    n = n_top
-    for t in range(base.shape[0] - 1):
+    new = np.empty(node_lo.shape[0], np.int64)
+    n = 0
+    for t in range(base.shape[0]):
         for i in range(base[t], end[t]):
-            new[i] = n + i - base[t]
-        n += end[t] - base[t]
+            new[i] = n
+            n += 1
     out = (np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
            np.empty(n, np.int64))
-    for t in range(-1, base.shape[0] - 1):
-        lo_i, hi_i = (0, n_top) if t < 0 else (base[t], end[t])
-        for i in range(lo_i, hi_i):
+    for t in range(base.shape[0]):
+        for i in range(base[t], end[t]):
             j = new[i]
             out[0][j], out[1][j] = node_lo[i], node_hi[i]
             out[2][j] = new[left[i]] if left[i] >= 0 else -1
