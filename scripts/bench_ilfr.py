@@ -13,6 +13,9 @@ Everything is measured in one run, on one machine state (README, Method M13):
    i.e. wall time x cores / rays, with the fused trace kernel's share split
    into its steps (camera ray and primary hit, shading at x, NEE shadow ray,
    scene ray, BSDF-sampled light) by timing it stopped after each step;
+   and the disk walk two ways side by side: pass 2 at N / 4 with the native
+   4-wide AVX2 walk and with its numba twin, alternated twice (images
+   checked equal), as the ratio of their CPU times;
 3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
    N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
 4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
@@ -32,13 +35,16 @@ import subprocess
 import sys
 import time
 
+import dataclasses
+
 import numpy as np
 import torch
 
-from reuse_torch import rng
+from reuse_torch import native, rng
 from reuse_torch.integrators import ilfr_pass2, pass2_kernel
 from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, render_ilfr, sample_indirect
 from reuse_torch.reuse.disks import Disks
+from reuse_torch.reuse.wide_bvh import WALK_FN
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
@@ -114,6 +120,33 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
 
+def walk_ab(scene, tracer, disks: Disks, n: int, reps: int = 2) -> dict:
+    """Pass 2 with the native disk walk and with its numba twin, alternated: CPU s of each (fastest) and the ratios.
+
+    Both must give the same image (README, Method M13); ``native`` is False
+    when the native walk did not build here (then there is nothing to compare).
+    """
+    twin = dataclasses.replace(disks, bvh=disks.bvh._replace(walk=np.zeros_like(disks.bvh.walk)))
+    if disks.bvh.walk[WALK_FN] == 0:
+        return {"native": False}
+    cpu = {"native": [], "numba": []}
+    part = {"native": [], "numba": []}
+    images = {}
+    for _ in range(reps):
+        for key, d in (("native", disks), ("numba", twin)):
+            with Timer() as t:
+                rec = reconstruct(scene, tracer, d, n, seed=1)
+            cpu[key].append(t.cpu)
+            part[key].append(rec.timings["disk query + fold"][1])
+            images[key] = rec.terms.indirect
+    if not np.array_equal(images["native"], images["numba"]):
+        raise AssertionError("the native and the numba disk walk gave different images")
+    best = {k: min(v) for k, v in cpu.items()}
+    best_part = {k: min(v) for k, v in part.items()}
+    return {"native": True, "n": n, "pass2_cpu_s": best, "query_fold_cpu_s": best_part,
+            "pass2_ratio": best["native"] / best["numba"], "query_fold_ratio": best_part["native"] / best_part["numba"]}
+
+
 def scene_row(name: str, res: int, mp: int, n: int) -> dict:
     """Pass 1, radii, pass 2 (with its parts) and the heuristic pass on one scene.
 
@@ -143,6 +176,7 @@ def scene_row(name: str, res: int, mp: int, n: int) -> dict:
         "pass1_s": t1.wall, "pass1_Msamples_s_cpu": CORES * M / t1.cpu / 1e6, "radii_s": t2.wall,
         "radii_Mdisks_s_cpu": CORES * M / t2.cpu / 1e6, "heuristic_s": th.wall,
         "heuristic_cpu_s": th.cpu, "disk_hits_per_ray": rec.disk_hits / rays,
+        "walk_ab": walk_ab(scene, tracer, disks, max(1, n // 4)),
     }
 
 
@@ -166,6 +200,13 @@ def print_rows(rows: list[dict]) -> None:
               f"({r['pass1_Msamples_s_cpu']:.2f} M samples/s by CPU), radii {r['radii_s']:.1f} s "
               f"({r['radii_Mdisks_s_cpu']:.2f} M disks/s by CPU); {r['disk_hits_per_ray']:.1f} disk hits/ray; "
               f"heuristic pass (M1=1, N1=16) {r['heuristic_s']:.1f} s wall, {r['heuristic_cpu_s']:.1f} s CPU")
+        ab = r["walk_ab"]
+        if not ab["native"]:
+            print(f"  disk walk: the numba walk (the native one did not build here, or {native.ENV_SWITCH}=0)")
+            continue
+        print(f"  disk walk, side by side at N={ab['n']} (fastest of 2 each, same image): native 4-wide AVX2 / numba "
+              f"= x{ab['pass2_ratio']:.2f} pass-2 CPU ({ab['pass2_cpu_s']['native']:.1f} / "
+              f"{ab['pass2_cpu_s']['numba']:.1f} s), x{ab['query_fold_ratio']:.2f} disk query + fold CPU")
 
 
 def memory_row(res: int, mp: int, n: int) -> dict:

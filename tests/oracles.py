@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from reuse_torch.reuse.buffers import as_f64
-from reuse_torch.reuse.bvh import segment_directions
+from reuse_torch.reuse.segment_query import segment_directions
 from reuse_torch.reuse.disk_query import (
     _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS, SMALL_ACCEPTED, SMALL_SURFACE_LIMIT,
     ZERO_WEIGHT, DiskQueryResult,

@@ -10,7 +10,8 @@ import pytest
 import torch
 from scipy.spatial import Delaunay
 
-from reuse_torch.reuse.bvh import build_disk_bvh, query_disks_segments, refit_disk_bvh
+from reuse_torch.reuse.bvh import build_disk_bvh, refit_disk_bvh
+from reuse_torch.reuse.segment_query import query_disks_segments
 from reuse_torch.reuse.disk_query import (_F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, _first_conflict, _one_plane,
                                           query_disks)
 from reuse_torch.reuse.radii import compute_radii, knn_radii, radii_and_bvh
@@ -456,8 +457,9 @@ def test_bvh_build_is_the_same_for_any_thread_count():
         numba.set_num_threads(threads)
     assert threads > 1
     parallel = build_disk_bvh(h, n, r)
-    for a, b in zip(serial, parallel):
-        assert np.array_equal(a, b)
+    for name in serial._fields:
+        if name != "walk":  # the native walk's record holds addresses of each tree's own arrays
+            assert np.array_equal(getattr(serial, name), getattr(parallel, name)), name
     leaves = parallel.left < 0
     assert (parallel.left[~leaves] > np.flatnonzero(~leaves)).all()  # children after parents: what refit relies on
     assert np.array_equal(np.sort(np.concatenate([parallel.left[~leaves], parallel.right[~leaves]])),

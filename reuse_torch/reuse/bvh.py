@@ -4,8 +4,9 @@ A BVH over the disks' exact bounding boxes (leaves of 16), compiled with
 numba and parallel over rays: the fastest of the exact approaches measured
 (README, Method M13). Its traversal, :func:`collect_hits`, is step 1 of the
 pass-2 disk query (:mod:`reuse_torch.reuse.disk_query`) and answers the
-segment query that shrinks the radii (:func:`query_disks_segments`; README,
-Method M6, "radii").
+segment query that shrinks the radii (:mod:`.segment_query`; README,
+Method M6, "radii"). It runs the native 4-wide walk (:mod:`.wide_bvh`,
+``native/disk_walk.c``) when that builds, else its numba twin.
 
 Notation (shapes in brackets): M disks with centres h [M, 3], unit normals
 n [M, 3], radii R [M]; a ray has origin x [3] and unit direction w [3]; it
@@ -21,15 +22,18 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .buffers import as_f64, assemble_rows, next_pow2
+from ..native import call_kernel
+from .buffers import as_f64
+from .wide_bvh import WALK_FN, widen
 
 LEAF_SIZE = 16  # of 2-32, best at 256x256 (8 is 5 % faster at 128x128, 15 % slower at 256x256)
 #: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
 BATCH_RAYS = 65536
 #: rays per parallel work item: buffers are allocated once per chunk, not per ray
 CHUNK = 128
-#: traversal stack; the BVH is at most SAH_DEPTH + log2(M) + 2 deep (median splits below SAH_DEPTH)
-STACK = 128
+#: traversal stack: the BVH is at most D = SAH_DEPTH + log2(M) + 2 deep (median splits below SAH_DEPTH); the binary
+#: walk needs D + 1 entries, the 4-wide one 3 D + 1 (it returns -1 rather than overflow, and the binary walk runs)
+STACK = 256
 #: SAH splits down to this depth, median splits below it
 SAH_DEPTH = 48
 #: |q - h|^2 > R^2 (1 + 1e-9) means f = |q - h| / R >= 1 whatever the rounding: a cheap exact pre-test
@@ -54,23 +58,30 @@ class DiskBVH(NamedTuple):
     normals: np.ndarray  # [M, 3] float64, slot order
     radii: np.ndarray  # [M] float64, slot order
     disk_index: np.ndarray  # [M] int64, slot -> caller's disk index
+    wide: np.ndarray  # [bytes] uint8: the same tree 4 wide, for the native walk (:mod:`.wide_bvh`)
+    walk: np.ndarray  # [WALK_FIELDS] int64: the native walk's record (WALK_FN = 0: the numba walk runs)
 
     @property
     def num_disks(self) -> int:
         return int(self.radii.shape[0])
 
+    def __reduce__(self):
+        # the walk record holds this process's addresses: a copy or an unpickled tree gets its own
+        return _disk_bvh, tuple(self[:-2])
 
-class SegmentQueryResult(NamedTuple):
-    """Disks crossed strictly inside each segment (CSR, unordered within a row)."""
 
-    seg_ptr: np.ndarray  # [S + 1] int64
-    disk_idx: np.ndarray  # [nnz] int64
-    t: np.ndarray  # [nnz] float64, distance along the segment
-    dist: np.ndarray  # [nnz] float64, |q - h| in the disk's plane
+def _disk_bvh(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index) -> DiskBVH:
+    """A :class:`DiskBVH` from its binary tree and slot-order disks, with its 4-wide tree and walk record."""
+    wide, walk = widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, MISS_D2_FACTOR)
+    return DiskBVH(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index, wide, walk)
 
 
 class HitBuffer(NamedTuple):
-    """One ray's traversal scratch: the node stack and room for ``len(slot)`` hits."""
+    """One ray's traversal scratch: the node stack and room for ``len(slot)`` hits.
+
+    ``ray`` and ``io`` are the native walk's arguments: the ray (x, w, tmin,
+    tmax) and pointers to this buffer's arrays (IO_* of ``native/disk_walk.c``).
+    """
 
     stack: np.ndarray  # [STACK] int64
     slot: np.ndarray  # [cap] int64, BVH slot of each hit
@@ -79,6 +90,8 @@ class HitBuffer(NamedTuple):
     dist: np.ndarray  # [cap] float64, |q - h|
     z: np.ndarray  # [cap] float64, depth w.(h - x) (query step 2)
     back: np.ndarray  # [cap] bool, back-facing: n.(h - x) >= 0 (query step 1)
+    ray: np.ndarray  # [8] float64
+    io: np.ndarray  # [9] int64
 
 
 # ----------------------------------------------------------------------------
@@ -297,12 +310,12 @@ def build_disk_bvh(centres, normals, radii, leaf_size: int = LEAF_SIZE) -> DiskB
         raise ValueError("radii must be >= 0")
     if m == 0:
         z3, z1 = np.zeros((0, 3)), np.zeros(0, np.int64)
-        return DiskBVH(z3, z3, z1, z1, z1, z1, z3, z3, np.zeros(0), z1)
+        return _disk_bvh(z3, z3, z1, z1, z1, z1, z3, z3, np.zeros(0), z1)
     lo, hi = disk_bounds(h, n, r)
     node_lo, node_hi, left, right, start, count, order = _build_bvh(lo, hi, h, int(leaf_size), numba.get_num_threads())
-    return DiskBVH(node_lo, node_hi, left, right, start, count,
-                   np.ascontiguousarray(h[order]), np.ascontiguousarray(n[order]),
-                   np.ascontiguousarray(r[order]), order.astype(np.int64))
+    return _disk_bvh(node_lo, node_hi, left, right, start, count,
+                     np.ascontiguousarray(h[order]), np.ascontiguousarray(n[order]),
+                     np.ascontiguousarray(r[order]), order.astype(np.int64))
 
 
 @njit(cache=True)
@@ -337,7 +350,8 @@ def refit_disk_bvh(bvh: DiskBVH, radii) -> DiskBVH:
     lo, hi = disk_bounds(bvh.centres, bvh.normals, r_slot)
     node_lo, node_hi = np.empty_like(bvh.node_lo), np.empty_like(bvh.node_hi)
     _refit(node_lo, node_hi, bvh.left, bvh.right, bvh.start, bvh.count, lo, hi)
-    return bvh._replace(node_lo=node_lo, node_hi=node_hi, radii=r_slot)
+    return _disk_bvh(node_lo, node_hi, bvh.left, bvh.right, bvh.start, bvh.count, bvh.centres, bvh.normals, r_slot,
+                     bvh.disk_index)
 
 
 # ----------------------------------------------------------------------------
@@ -371,8 +385,14 @@ def _box_hit(lo, hi, node, oix, oiy, oiz, ix, iy, iz, tmin, tmax):
 @njit(cache=True)
 def hit_buffer(cap):
     """A :class:`HitBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels)."""
-    return HitBuffer(np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap), np.empty(cap),
-                     np.empty(cap), np.empty(cap, np.bool_))
+    stack, slot, t, f, dist, z = (np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap),
+                                  np.empty(cap), np.empty(cap))
+    back = np.empty(cap, np.bool_)
+    io = np.empty(9, np.int64)
+    io[0], io[1], io[2], io[3] = slot.ctypes.data, t.ctypes.data, f.ctypes.data, dist.ctypes.data
+    io[4], io[5], io[6] = z.ctypes.data, back.ctypes.data, cap
+    io[7], io[8] = stack.ctypes.data, STACK
+    return HitBuffer(stack, slot, t, f, dist, z, back, np.empty(8), io)
 
 
 @njit(cache=True, error_model="numpy")
@@ -383,7 +403,21 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     t = ((h - x).n) / (w.n) and q = x + t w; ``bvh`` is a :class:`DiskBVH`,
     ``hits`` a :class:`HitBuffer`, which also gets each hit's depth and
     facing for query step 2 (computed here from the same h - x).
+    The native 4-wide walk answers when it is available (same hits, same
+    bits, stored in another order); else :func:`collect_hits_binary`.
     """
+    if bvh.walk[WALK_FN] != 0:
+        ray = hits.ray
+        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
+        n_hits = call_kernel(bvh.walk[WALK_FN], bvh.walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
+        if n_hits >= 0:
+            return n_hits
+    return collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)
+
+
+@njit(cache=True, error_model="numpy")
+def collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
+    """:func:`collect_hits` by the numba walk of the binary tree (the native walk's twin)."""
     node_lo, node_hi, left, right, start, count = bvh.node_lo, bvh.node_hi, bvh.left, bvh.right, bvh.start, bvh.count
     dc, dn, dr = bvh.centres, bvh.normals, bvh.radii
     stack, cap = hits.stack, hits.slot.shape[0]
@@ -435,84 +469,3 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
                     hits.back[n_hits] = num >= 0.0
                 n_hits += 1
     return n_hits
-
-
-# ----------------------------------------------------------------------------
-# The segment query (the shrink step of the radii)
-# ----------------------------------------------------------------------------
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def _segment_kernel(bvh, orig, dirs, tmin, tmax, out_idx, out_t, out_dist, out_cnt):
-    """Step-1 hits with tmin < t < tmax[i] for segments [S], up to out_idx.shape[1] each; out_cnt[i] is the true count."""
-    n_seg, cap = orig.shape[0], out_idx.shape[1]
-    n_chunks = (n_seg + CHUNK - 1) // CHUNK
-    for c in prange(n_chunks):
-        hits = hit_buffer(cap)
-        for s in range(c * CHUNK, min(n_seg, (c + 1) * CHUNK)):
-            n_hits = collect_hits(bvh, orig[s, 0], orig[s, 1], orig[s, 2], dirs[s, 0], dirs[s, 1], dirs[s, 2],
-                                  tmin, tmax[s], hits)
-            out_cnt[s] = n_hits
-            for i in range(min(n_hits, cap)):
-                out_idx[s, i] = bvh.disk_index[hits.slot[i]]
-                out_t[s, i] = hits.t[i]
-                out_dist[s, i] = hits.dist[i]
-
-
-def segment_directions(origins: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit directions [S, 3] and lengths [S] of segments origins -> ends (zero length: w = +x)."""
-    d = ends - origins
-    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
-    w = np.zeros_like(d)
-    w[:, 0] = 1.0
-    nz = length > 0
-    w[nz] = d[nz] / length[nz, None]
-    return w, length
-
-
-def query_disks_segments(bvh: DiskBVH, origins, ends, eps: float, *, cap: int = 64,
-                         batch: int = BATCH_RAYS) -> SegmentQueryResult:
-    """Every disk a segment origins [S, 3] -> ends [S, 3] crosses strictly inside.
-
-    Crossing: eps < t < |end - origin| - eps and f = |q - h| / R < 1, with the
-    radii the BVH was built with (README, Method M6, radii, the shrink step).
-    Same traversal as :func:`query_disks`; overflowing rows are re-run.
-    """
-    o = as_f64(origins, "origins")
-    e = as_f64(ends, "ends")
-    if o.shape != e.shape:
-        raise ValueError(f"origins {o.shape} and ends {e.shape} differ")
-    w, length = segment_directions(o, e)
-    tmax = length - eps
-    n = o.shape[0]
-    counts = np.zeros(n, np.int64)
-    pieces = ([], [], [])
-
-    def run(oo, ww, tt, c):
-        k = oo.shape[0]
-        out_idx, out_t, out_d = np.empty((k, c), np.int64), np.empty((k, c)), np.empty((k, c))
-        out_cnt = np.empty(k, np.int64)
-        _segment_kernel(bvh, oo, ww, float(eps), tt, out_idx, out_t, out_d, out_cnt)
-        return out_idx, out_t, out_d, out_cnt
-
-    for b0 in range(0, n, batch):
-        sl = slice(b0, min(n, b0 + batch))
-        idx, tt, dd, cnt = run(o[sl], w[sl], tmax[sl], cap)
-        retry_rows = np.flatnonzero(cnt > cap)
-        r_idx, r_t, r_d = np.empty((0, 1), np.int64), np.empty((0, 1)), np.empty((0, 1))
-        if len(retry_rows):
-            c2 = next_pow2(int(cnt[retry_rows].max()))
-            r_idx, r_t, r_d, r_cnt = run(o[sl][retry_rows], w[sl][retry_rows], tmax[sl][retry_rows], c2)
-            if (r_cnt > c2).any():
-                raise RuntimeError("segment query: a re-run segment overflowed a buffer sized from its hit count")
-        # two passes of the same scatter: (idx, t) then (idx, dist)
-        _, a, b = assemble_rows(cnt, (idx, tt), retry_rows, (r_idx, r_t))
-        _, _, d = assemble_rows(cnt, (idx, dd), retry_rows, (r_idx, r_d))
-        pieces[0].append(a)
-        pieces[1].append(b)
-        pieces[2].append(d)
-        counts[sl] = cnt
-    seg_ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(counts, out=seg_ptr[1:])
-    cat = [np.concatenate(p) if p else np.zeros(0) for p in pieces]
-    return SegmentQueryResult(seg_ptr, cat[0].astype(np.int64), cat[1], cat[2])

@@ -8,7 +8,8 @@ reconstruction rays each:
    (the Morton order of where they meet the disks, so rays that read the
    same BVH nodes and disks run one after another): the exact disk query of
    each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
-   :func:`~.bvh.collect_hits`, its ``_sorted_hits`` and ``_select_surface``;
+   :func:`~.bvh.collect_hits`, the native 4-wide walk where it builds, its
+   ``_sorted_hits`` and ``_select_surface``;
    a ray with more hits than the buffer holds is re-run with a buffer sized
    from its count, as there), its entries (disk, u) kept in a row of its own;
 2. :func:`fold_pixels`, parallel over pixels: the weights
@@ -54,7 +55,10 @@ def _pow2_at_least(n):
 
 @njit(cache=True)
 def _ray_scratch(cap):
-    """Per-ray scratch of the query for up to ``cap`` hits: (hits, k_z, k_pos, sd, sback, sid)."""
+    """Per-ray scratch of the query for up to ``cap`` hits: (hits, k_z, k_pos, sd, sback, sid).
+
+    (numba caches this function by this file's stamp: a change to :class:`~.bvh.HitBuffer` must touch this file.)
+    """
     return (hit_buffer(cap), np.empty(cap), np.empty(cap, np.int64), np.empty((cap, 8)),
             np.empty(cap, np.bool_), np.empty(cap, np.int64))
 

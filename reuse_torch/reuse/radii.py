@@ -36,7 +36,8 @@ from numba import njit, prange
 from scipy.spatial import cKDTree
 
 from .buffers import as_f64
-from .bvh import DiskBVH, build_disk_bvh, query_disks_segments, refit_disk_bvh
+from .bvh import DiskBVH, build_disk_bvh, refit_disk_bvh
+from .segment_query import query_disks_segments
 from .morton import morton_order
 
 K_NEIGHBOURS = 12

@@ -1,0 +1,145 @@
+"""Native kernels: small C files compiled on first use and called from numba (README, Method M13).
+
+numba does not vectorise a BVH node's box tests; the disk query's walk is
+therefore also written in C with AVX2 intrinsics
+(``reuse/native/disk_walk.c``). Like numba's own cache, the shared library is
+built once per source, compiler and CPU, with the system C compiler, into
+``$REUSE_TORCH_CACHE`` (default ``$XDG_CACHE_HOME/reuse_torch`` or
+``~/.cache/reuse_torch``), written atomically so that concurrent processes
+never load a half-written file. Compilation uses ``-march=native``: the
+library is built on the machine that runs it, as numba's code is.
+
+Every native kernel has a numba twin that gives the same bits; the native one
+is used when it builds and ``REUSE_TORCH_NATIVE`` is not ``0``. If there is
+no compiler, or the CPU has no AVX2, :func:`kernel_address` returns 0 after
+one warning and the numba twin runs: slower, never different.
+
+numba calls a kernel through :func:`call_kernel`, an intrinsic that takes the
+address as a run-time argument, so the numba functions that use it stay cacheable.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+#: where the C sources live
+SOURCE_DIR = Path(__file__).parent / "reuse" / "native"
+#: IEEE double arithmetic exactly as written: no fused multiply-add (-ffp-contract=off), no -ffast-math,
+#: so every result equals its numba twin's; -fno-math-errno lets sqrt compile to one instruction
+CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+#: the environment variable that turns the native kernels off (0, off, false, no)
+ENV_SWITCH = "REUSE_TORCH_NATIVE"
+
+_libraries: dict[str, ctypes.CDLL | None] = {}  # kept loaded for the life of the process
+
+
+def native_enabled() -> bool:
+    """False if ``REUSE_TORCH_NATIVE`` is 0, off, false or no."""
+    return os.environ.get(ENV_SWITCH, "1").strip().lower() not in ("0", "off", "false", "no")
+
+
+def cache_dir() -> Path:
+    """The directory compiled kernels are kept in."""
+    if os.environ.get("REUSE_TORCH_CACHE"):
+        return Path(os.environ["REUSE_TORCH_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "reuse_torch"
+
+
+def compiler() -> str | None:
+    """The C compiler: ``$CC``, else the first of cc, gcc, clang on the PATH."""
+    if os.environ.get("CC"):
+        return os.environ["CC"]
+    return next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
+
+
+@functools.lru_cache(maxsize=None)
+def _build_key(cc: str) -> str:
+    """What the library depends on besides its source: the compiler's version, the flags and the CPU."""
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    cpu = ""
+    try:
+        cpu = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+    except OSError:
+        pass
+    return "\n".join([version, " ".join(CFLAGS), platform.machine(), cpu, sys.platform])
+
+
+def _compile(source: Path, cc: str) -> Path:
+    """The shared library of ``source`` in the cache, compiled if it is not there yet (atomic)."""
+    digest = hashlib.sha256(source.read_bytes() + _build_key(cc).encode()).hexdigest()[:16]
+    out_dir = cache_dir()
+    out = out_dir / f"{source.stem}-{digest}.so"
+    if out.exists():
+        return out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out_dir)
+    os.close(fd)
+    try:
+        run = subprocess.run([cc, *CFLAGS, str(source), "-o", tmp, "-lm"], capture_output=True, text=True, timeout=300)
+        if run.returncode != 0:
+            raise RuntimeError(run.stderr.strip()[-2000:] or f"{cc} exited with {run.returncode}")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def load_library(name: str) -> ctypes.CDLL | None:
+    """The compiled ``reuse/native/<name>.c``, or None (with one warning) if it cannot be built or loaded."""
+    if name in _libraries:
+        return _libraries[name]
+    lib = None
+    cc = compiler()
+    if cc is None:
+        warnings.warn(f"reuse_torch: no C compiler found; the numba twin of {name}.c runs instead (slower, same "
+                      "results)", RuntimeWarning, stacklevel=2)
+    else:
+        try:
+            lib = ctypes.CDLL(str(_compile(SOURCE_DIR / f"{name}.c", cc)))
+        except (OSError, RuntimeError, subprocess.SubprocessError) as e:
+            warnings.warn(f"reuse_torch: could not build {name}.c with {cc} ({e}); the numba twin runs instead "
+                          "(slower, same results)", RuntimeWarning, stacklevel=2)
+    _libraries[name] = lib
+    return lib
+
+
+def kernel_address(name: str, symbol: str) -> int:
+    """The address of ``symbol`` in ``reuse/native/<name>.c``; 0 if native kernels are off or unavailable."""
+    if not native_enabled():
+        return 0
+    lib = load_library(name)
+    if lib is None:
+        return 0
+    return int(ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value)
+
+
+@intrinsic
+def call_kernel(typingctx, address, a, b, c):
+    """``int64 f(a, b, c)`` for the C function at ``address`` (int64), with a, b, c int64 (pointers)."""
+    sig = types.int64(types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        fn = builder.inttoptr(args[0], ir.FunctionType(i64, [i64, i64, i64]).as_pointer())
+        return builder.call(fn, args[1:])
+
+    return sig, codegen
