@@ -5,8 +5,9 @@ therefore also written in C with AVX2 intrinsics
 (``reuse/native/disk_walk.c``). Like numba's own cache, the shared library is
 built once per source, compiler and CPU, with the system C compiler, into
 ``$REUSE_TORCH_CACHE`` (default ``$XDG_CACHE_HOME/reuse_torch`` or
-``~/.cache/reuse_torch``), written atomically so that concurrent processes
-never load a half-written file. Compilation uses ``-march=native``: the
+``~/.cache/reuse_torch``; the temporary directory if that is not
+writable), written atomically so that concurrent processes never load a
+half-written file. Compilation uses ``-march=native``: the
 library is built on the machine that runs it, as numba's code is.
 
 Every native kernel has a numba twin that gives the same bits; the native one
@@ -89,7 +90,16 @@ def _compile(source: Path, cc: str) -> Path:
     out = out_dir / f"{source.stem}-{digest}.so"
     if out.exists():
         return out
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if not os.access(out_dir, os.W_OK):
+            raise PermissionError(f"{out_dir} is not writable")
+    except OSError:  # a read-only home: build into the temporary directory instead
+        out_dir = Path(tempfile.gettempdir()) / f"reuse_torch-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
+        out = out_dir / out.name
+        if out.exists():
+            return out
+        out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out_dir)
     os.close(fd)
     try:

@@ -29,13 +29,12 @@ Everything is measured in one run, on one machine state (README, Method M13):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import subprocess
 import sys
 import time
-
-import dataclasses
 
 import numpy as np
 import torch
@@ -43,6 +42,7 @@ import torch
 from reuse_torch import native, rng
 from reuse_torch.integrators import ilfr_pass2, pass2_kernel
 from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, render_ilfr, sample_indirect
+from reuse_torch.reuse.bvh import without_native_walk
 from reuse_torch.reuse.disks import Disks
 from reuse_torch.reuse.wide_bvh import WALK_FN
 from reuse_torch.scene import get_scene
@@ -126,9 +126,9 @@ def walk_ab(scene, tracer, disks: Disks, n: int, reps: int = 2) -> dict:
     Both must give the same image (README, Method M13); ``native`` is False
     when the native walk did not build here (then there is nothing to compare).
     """
-    twin = dataclasses.replace(disks, bvh=disks.bvh._replace(walk=np.zeros_like(disks.bvh.walk)))
     if disks.bvh.walk[WALK_FN] == 0:
         return {"native": False}
+    twin = dataclasses.replace(disks, bvh=without_native_walk(disks.bvh))
     cpu = {"native": [], "numba": []}
     part = {"native": [], "numba": []}
     images = {}

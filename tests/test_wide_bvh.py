@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import pickle
 import subprocess
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +18,14 @@ import pytest
 from numba import njit
 
 from reuse_torch import native
-from reuse_torch.reuse.bvh import STACK, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh
+from reuse_torch.native import call_kernel
+from reuse_torch.reuse.bvh import STACK, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh, without_native_walk
 from reuse_torch.reuse.disk_query import query_disks
-from reuse_torch.reuse.wide_bvh import WALK_FN, WALK_NODES, WIDTH, _views
+from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_NODES, WIDTH, _views
 
 from .oracles import query_disks_bruteforce
 from .synthetic import cornell_like_samples, cosine_directions
 from .test_disk_query import assert_same, random_disks, random_rays, unit
-
-IO_STACK_CAP = 8
 
 
 def avx2_machine() -> bool:
@@ -66,14 +66,9 @@ def collect_all(bvh, x, w, tmin, tmax, cap=256, stack_cap=STACK):
     return out_n, out_slot, out_vals
 
 
-def numba_twin(bvh):
-    """The same tree with the native walk switched off."""
-    return bvh._replace(walk=np.zeros_like(bvh.walk))
-
-
 def assert_same_hits(bvh, x, w, tmin, tmax, cap=256, **kw):
     a = collect_all(bvh, x, w, tmin, tmax, cap, **kw)
-    b = collect_all(numba_twin(bvh), x, w, tmin, tmax, cap)
+    b = collect_all(without_native_walk(bvh), x, w, tmin, tmax, cap)
     np.testing.assert_array_equal(a[0], b[0])
     full = a[0] <= cap  # a ray with more hits stores the first cap in walk order: only its count is defined
     np.testing.assert_array_equal(a[1][full], b[1][full])
@@ -188,10 +183,26 @@ def test_stack_overflow_falls_back_to_the_numba_walk():
     h, n, r, rng = random_disks(7, m=3000, r_lo=0.01, r_hi=0.1)
     bvh = build_disk_bvh(h, n, r)
     x, w = random_rays(rng, 800)
-    ref = collect_all(numba_twin(bvh), x, w, 1e-4, np.inf)
+    ref = collect_all(without_native_walk(bvh), x, w, 1e-4, np.inf)
     tiny = collect_all(bvh, x, w, 1e-4, np.inf, stack_cap=5)  # room for one node's children only
     for a, b in zip(tiny, ref):
         np.testing.assert_array_equal(a, b)
+    answers = _native_answers(bvh, x, w, 1e-4, np.inf, 5)
+    assert (answers == -1).mean() > 0.5, "the native walk should have refused most of these rays"
+
+
+@njit(cache=True)
+def _native_answers(bvh, x, w, tmin, tmax, stack_cap):
+    """What the native kernel itself returns for each ray (-1: it would overflow its stack)."""
+    hits = hit_buffer(64)
+    hits.io[IO_STACK_CAP] = stack_cap
+    out = np.empty(x.shape[0], np.int64)
+    for i in range(x.shape[0]):
+        ray = hits.ray
+        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1], \
+            w[i, 2], tmin, tmax
+        out[i] = call_kernel(bvh.walk[WALK_FN], bvh.walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
+    return out
 
 
 @needs_native
@@ -261,3 +272,15 @@ def test_library_is_built_once_into_the_cache(monkeypatch, tmp_path):
     monkeypatch.setattr(subprocess, "run", lambda *a, **k: pytest.fail("compiled again"))
     assert native.kernel_address("disk_walk", "disk_walk4") != 0
     assert lib.stat().st_mtime_ns == stamp
+
+
+@needs_native
+def test_an_unwritable_cache_falls_back_to_the_temporary_directory(monkeypatch, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv("REUSE_TORCH_CACHE", str(blocker / "cache"))  # cannot be created, even by root
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(native, "_libraries", {})
+    assert native.kernel_address("disk_walk", "disk_walk4") != 0
+    assert len(list((tmp_path / "tmp").glob("reuse_torch-*/disk_walk-*.so"))) == 1

@@ -24,7 +24,8 @@ from numba import njit, prange
 
 from ..native import call_kernel
 from .buffers import as_f64
-from .wide_bvh import WALK_FN, widen
+from .wide_bvh import (IO_BACK, IO_CAP, IO_DIST, IO_F, IO_FIELDS, IO_SLOT, IO_STACK, IO_STACK_CAP, IO_T, IO_Z, WALK_FN,
+                       widen)
 
 LEAF_SIZE = 16  # of 2-32, best at 256x256 (8 is 5 % faster at 128x128, 15 % slower at 256x256)
 #: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
@@ -91,7 +92,7 @@ class HitBuffer(NamedTuple):
     z: np.ndarray  # [cap] float64, depth w.(h - x) (query step 2)
     back: np.ndarray  # [cap] bool, back-facing: n.(h - x) >= 0 (query step 1)
     ray: np.ndarray  # [8] float64
-    io: np.ndarray  # [9] int64
+    io: np.ndarray  # [IO_FIELDS] int64
 
 
 # ----------------------------------------------------------------------------
@@ -331,6 +332,11 @@ def _refit(node_lo, node_hi, left, right, start, count, lo, hi):
             _grow_box(node_lo, node_hi, node, node_lo, node_hi, right[node])
 
 
+def without_native_walk(bvh: DiskBVH) -> DiskBVH:
+    """The same tree with the native walk switched off: every query runs the numba walk (for comparisons)."""
+    return bvh._replace(walk=np.zeros_like(bvh.walk))
+
+
 def refit_disk_bvh(bvh: DiskBVH, radii) -> DiskBVH:
     """``bvh`` with new radii [M] (caller's disk order): same tree, boxes recomputed bottom-up.
 
@@ -388,10 +394,10 @@ def hit_buffer(cap):
     stack, slot, t, f, dist, z = (np.empty(STACK, np.int64), np.empty(cap, np.int64), np.empty(cap), np.empty(cap),
                                   np.empty(cap), np.empty(cap))
     back = np.empty(cap, np.bool_)
-    io = np.empty(9, np.int64)
-    io[0], io[1], io[2], io[3] = slot.ctypes.data, t.ctypes.data, f.ctypes.data, dist.ctypes.data
-    io[4], io[5], io[6] = z.ctypes.data, back.ctypes.data, cap
-    io[7], io[8] = stack.ctypes.data, STACK
+    io = np.empty(IO_FIELDS, np.int64)
+    io[IO_SLOT], io[IO_T], io[IO_F], io[IO_DIST] = slot.ctypes.data, t.ctypes.data, f.ctypes.data, dist.ctypes.data
+    io[IO_Z], io[IO_BACK], io[IO_CAP] = z.ctypes.data, back.ctypes.data, cap
+    io[IO_STACK], io[IO_STACK_CAP] = stack.ctypes.data, STACK
     return HitBuffer(stack, slot, t, f, dist, z, back, np.empty(8), io)
 
 

@@ -37,8 +37,8 @@ from scipy.spatial import cKDTree
 
 from .buffers import as_f64
 from .bvh import DiskBVH, build_disk_bvh, refit_disk_bvh
-from .segment_query import query_disks_segments
 from .morton import morton_order
+from .segment_query import query_disks_segments
 
 K_NEIGHBOURS = 12
 ANISOTROPY = 3.0

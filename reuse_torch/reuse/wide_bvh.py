@@ -32,9 +32,12 @@ from ..native import kernel_address
 WIDTH = 4
 #: rows of the per-slot table (see the module docstring)
 SOA_ROWS = 8
-#: the record's fields, in native/disk_walk.c's order
+#: the tree record's fields, in native/disk_walk.c's order
 WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES = range(9)
 WALK_FIELDS = 9
+#: the hit buffer's record (:func:`~.bvh.hit_buffer`): pointers to its arrays and their capacities
+IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP = range(9)
+IO_FIELDS = 9
 
 
 @njit(cache=True, inline="always")
