@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: install render test test-slow bench clean
+.PHONY: install render test test-slow bench clean clean-cache
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (set PYTHON=...)"; exit 1; }
@@ -30,5 +30,11 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_tracer.py
 	$(BIN)/python scripts/bench_path.py
 
-clean:
+clean: clean-cache
 	rm -rf $(VENV) build *.egg-info
+
+# numba keys a cached kernel by its own file only: after changing a function that kernels in other files call,
+# drop the caches (and the compiled native kernels) so that nothing stale runs
+clean-cache:
+	find reuse_torch tests scripts -name '*.nbi' -delete -o -name '*.nbc' -delete
+	rm -rf $${XDG_CACHE_HOME:-$$HOME/.cache}/reuse_torch

@@ -39,7 +39,7 @@ needs_native = pytest.mark.skipif(not (native.compiler() and avx2_machine() and 
                                   reason="no C compiler or no AVX2: the numba walk runs (tested everywhere else)")
 
 
-@njit(cache=True)
+@njit  # not cached: numba would keep it while the library functions it calls change
 def _collect_all(bvh, x, w, tmin, tmax, cap, stack_cap, out_n, out_slot, out_vals):
     """Each ray's hit count and its first ``cap`` hits sorted by slot: (slot) and (t, f, dist, z, back)."""
     hits = hit_buffer(cap)
@@ -191,7 +191,7 @@ def test_stack_overflow_falls_back_to_the_numba_walk():
     assert (answers == -1).mean() > 0.5, "the native walk should have refused most of these rays"
 
 
-@njit(cache=True)
+@njit  # not cached: numba would keep it while the library functions it calls change
 def _native_answers(bvh, x, w, tmin, tmax, stack_cap):
     """What the native kernel itself returns for each ray (-1: it would overflow its stack)."""
     hits = hit_buffer(64)
