@@ -37,4 +37,5 @@ clean: clean-cache
 # drop the caches (and the compiled native kernels) so that nothing stale runs
 clean-cache:
 	find reuse_torch tests scripts -name '*.nbi' -delete -o -name '*.nbc' -delete
-	rm -rf $${XDG_CACHE_HOME:-$$HOME/.cache}/reuse_torch
+	for d in "$${REUSE_TORCH_CACHE:-$${XDG_CACHE_HOME:-$$HOME/.cache}/reuse_torch}" "$${TMPDIR:-/tmp}/reuse_torch-$$(id -u)"; do \
+	    [ -d "$$d" ] && find "$$d" -maxdepth 1 -name '*-????????????????.so' -delete || true; done

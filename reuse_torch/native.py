@@ -1,19 +1,20 @@
 """Native kernels: small C files compiled on first use and called from numba (README, Method M13).
 
 numba does not vectorise a BVH node's box tests; the disk query's walk is
-therefore also written in C with AVX2 intrinsics
+therefore also written in C with AVX intrinsics
 (``reuse/native/disk_walk.c``). Like numba's own cache, the shared library is
 built once per source, compiler and CPU, with the system C compiler, into
 ``$REUSE_TORCH_CACHE`` (default ``$XDG_CACHE_HOME/reuse_torch`` or
-``~/.cache/reuse_torch``; the temporary directory if that is not
-writable), written atomically so that concurrent processes never load a
-half-written file. Compilation uses ``-march=native``: the
+``~/.cache/reuse_torch``; a private directory in the temporary directory
+if that is not a writable directory of this user's), written atomically
+so that concurrent processes never load a half-written file. Compilation uses ``-march=native``: the
 library is built on the machine that runs it, as numba's code is.
 
 Every native kernel has a numba twin that gives the same bits; the native one
-is used when it builds and ``REUSE_TORCH_NATIVE`` is not ``0``. If there is
-no compiler, or the CPU has no AVX2, :func:`kernel_address` returns 0 after
-one warning and the numba twin runs: slower, never different.
+is used when it builds and ``REUSE_TORCH_NATIVE`` is not ``0`` (then the twin
+runs, without a warning). If there is no compiler (``$CC``, else cc, gcc or
+clang), or the build fails (a CPU without AVX), :func:`kernel_address`
+returns 0 after one warning and the numba twin runs: slower, never different.
 
 numba calls a kernel through :func:`call_kernel`, an intrinsic that takes the
 address as a run-time argument, so the numba functions that use it stay cacheable.
@@ -26,6 +27,7 @@ import functools
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -61,18 +63,30 @@ def cache_dir() -> Path:
     return Path(base) / "reuse_torch"
 
 
-def compiler() -> str | None:
-    """The C compiler: ``$CC``, else the first of cc, gcc, clang on the PATH."""
-    if os.environ.get("CC"):
-        return os.environ["CC"]
-    return next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
+def compiler() -> list[str] | None:
+    """The C compiler command: ``$CC`` (split like a shell word list), else the first of cc, gcc, clang on the PATH."""
+    if os.environ.get("CC", "").strip():
+        return shlex.split(os.environ["CC"])
+    found = next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
+    return [found] if found else None
+
+
+def _private_dir(path: Path) -> bool:
+    """Create ``path`` (mode 0700) if needed; True if it is a directory of this user's that no one else can write."""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = path.stat()
+    except OSError:
+        return False
+    mine = not hasattr(os, "getuid") or st.st_uid == os.getuid()
+    return mine and not st.st_mode & 0o022 and os.access(path, os.W_OK)
 
 
 @functools.lru_cache(maxsize=None)
-def _build_key(cc: str) -> str:
+def _build_key(cc: tuple[str, ...]) -> str:
     """What the library depends on besides its source: the compiler's version, the flags and the CPU."""
     try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+        version = subprocess.run([*cc, "--version"], capture_output=True, text=True, timeout=30).stdout
     except (OSError, subprocess.SubprocessError):
         version = ""
     cpu = ""
@@ -83,29 +97,25 @@ def _build_key(cc: str) -> str:
     return "\n".join([version, " ".join(CFLAGS), platform.machine(), cpu, sys.platform])
 
 
-def _compile(source: Path, cc: str) -> Path:
+def _compile(source: Path, cc: list[str]) -> Path:
     """The shared library of ``source`` in the cache, compiled if it is not there yet (atomic)."""
-    digest = hashlib.sha256(source.read_bytes() + _build_key(cc).encode()).hexdigest()[:16]
+    digest = hashlib.sha256(source.read_bytes() + _build_key(tuple(cc)).encode()).hexdigest()[:16]
     out_dir = cache_dir()
+    if not _private_dir(out_dir):
+        # e.g. a read-only home: a directory of our own in the temporary directory (never one another user made)
+        out_dir = Path(tempfile.gettempdir()) / f"reuse_torch-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
+        if not _private_dir(out_dir):
+            raise RuntimeError(f"no private cache directory to build in ({cache_dir()}, {out_dir})")
     out = out_dir / f"{source.stem}-{digest}.so"
     if out.exists():
         return out
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if not os.access(out_dir, os.W_OK):
-            raise PermissionError(f"{out_dir} is not writable")
-    except OSError:  # a read-only home: build into the temporary directory instead
-        out_dir = Path(tempfile.gettempdir()) / f"reuse_torch-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
-        out = out_dir / out.name
-        if out.exists():
-            return out
-        out_dir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out_dir)
     os.close(fd)
     try:
-        run = subprocess.run([cc, *CFLAGS, str(source), "-o", tmp, "-lm"], capture_output=True, text=True, timeout=300)
+        run = subprocess.run([*cc, *CFLAGS, str(source), "-o", tmp, "-lm"], capture_output=True, text=True,
+                             timeout=300)
         if run.returncode != 0:
-            raise RuntimeError(run.stderr.strip()[-2000:] or f"{cc} exited with {run.returncode}")
+            raise RuntimeError(run.stderr.strip()[-2000:] or f"{' '.join(cc)} exited with {run.returncode}")
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):
@@ -126,8 +136,8 @@ def load_library(name: str) -> ctypes.CDLL | None:
         try:
             lib = ctypes.CDLL(str(_compile(SOURCE_DIR / f"{name}.c", cc)))
         except (OSError, RuntimeError, subprocess.SubprocessError) as e:
-            warnings.warn(f"reuse_torch: could not build {name}.c with {cc} ({e}); the numba twin runs instead "
-                          "(slower, same results)", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"reuse_torch: could not build {name}.c with {' '.join(cc)} ({e}); the numba twin runs "
+                          "instead (slower, same results)", RuntimeWarning, stacklevel=2)
     _libraries[name] = lib
     return lib
 
@@ -139,7 +149,12 @@ def kernel_address(name: str, symbol: str) -> int:
     lib = load_library(name)
     if lib is None:
         return 0
-    return int(ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value)
+    try:
+        return int(ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value)
+    except AttributeError:
+        warnings.warn(f"reuse_torch: {name}.c has no symbol {symbol}; the numba twin runs instead", RuntimeWarning,
+                      stacklevel=2)
+        return 0
 
 
 @intrinsic

@@ -14,7 +14,7 @@ Everything is measured in one run, on one machine state (README, Method M13):
    into its steps (camera ray and primary hit, shading at x, NEE shadow ray,
    scene ray, BSDF-sampled light) by timing it stopped after each step;
    and the disk walk two ways side by side: pass 2 at N / 4 with the native
-   4-wide AVX2 walk and with its numba twin, alternated twice (images
+   4-wide AVX walk and with its numba twin, alternated twice (images
    checked equal), as the ratio of their CPU times;
 3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
    N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
@@ -204,7 +204,7 @@ def print_rows(rows: list[dict]) -> None:
         if not ab["native"]:
             print(f"  disk walk: the numba walk (the native one did not build here, or {native.ENV_SWITCH}=0)")
             continue
-        print(f"  disk walk, side by side at N={ab['n']} (fastest of 2 each, same image): native 4-wide AVX2 / numba "
+        print(f"  disk walk, side by side at N={ab['n']} (fastest of 2 each, same image): native 4-wide AVX / numba "
               f"= x{ab['pass2_ratio']:.2f} pass-2 CPU ({ab['pass2_cpu_s']['native']:.1f} / "
               f"{ab['pass2_cpu_s']['numba']:.1f} s), x{ab['query_fold_ratio']:.2f} disk query + fold CPU")
 

@@ -19,24 +19,27 @@ from numba import njit
 
 from reuse_torch import native
 from reuse_torch.native import call_kernel
-from reuse_torch.reuse.bvh import STACK, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh, without_native_walk
+from reuse_torch.reuse.bvh import (STACK, DiskBVH, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh,
+                                   without_native_walk)
 from reuse_torch.reuse.disk_query import query_disks
-from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_NODES, WIDTH, _views
+from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_FN, WALK_NCHILD,
+                                        WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
 
 from .oracles import query_disks_bruteforce
 from .synthetic import cornell_like_samples, cosine_directions
 from .test_disk_query import assert_same, random_disks, random_rays, unit
 
 
-def avx2_machine() -> bool:
+def avx_machine() -> bool:
+    """The kernel's intrinsics are AVX's (256-bit doubles)."""
     try:
-        return " avx2" in Path("/proc/cpuinfo").read_text()
+        return " avx" in Path("/proc/cpuinfo").read_text()
     except OSError:
         return False
 
 
-needs_native = pytest.mark.skipif(not (native.compiler() and avx2_machine() and native.native_enabled()),
-                                  reason="no C compiler or no AVX2: the numba walk runs (tested everywhere else)")
+needs_native = pytest.mark.skipif(not (native.compiler() and avx_machine() and native.native_enabled()),
+                                  reason="no C compiler or no AVX: the numba walk runs (tested everywhere else)")
 
 
 @njit  # not cached: numba would keep it while the library functions it calls change
@@ -72,7 +75,8 @@ def assert_same_hits(bvh, x, w, tmin, tmax, cap=256, **kw):
     np.testing.assert_array_equal(a[0], b[0])
     full = a[0] <= cap  # a ray with more hits stores the first cap in walk order: only its count is defined
     np.testing.assert_array_equal(a[1][full], b[1][full])
-    assert np.array_equal(a[2][full], b[2][full]), "t, f, |q - h|, depth or facing differ in some bit"
+    bits = lambda v: v[full].view(np.int64)  # noqa: E731  (-0.0 and 0.0 differ here)
+    assert np.array_equal(bits(a[2]), bits(b[2])), "t, f, |q - h|, depth or facing differ in some bit"
     return a[0]
 
 
@@ -132,7 +136,7 @@ def test_single_leaf_and_empty_trees():
 
 @needs_native
 def test_native_walk_builds_here():
-    """On a machine with a compiler and AVX2 the native walk must be in use (a silent fallback would hide it)."""
+    """On a machine with a compiler and AVX the native walk must be in use (a silent fallback would hide it)."""
     bvh = build_disk_bvh(*random_disks(0, m=50)[:3])
     assert bvh.walk[WALK_FN] != 0
 
@@ -147,7 +151,7 @@ def test_native_walk_equals_numba_walk_on_random_disks(seed):
     w[:300] = unit(w[:300])
     w[300:400] = np.eye(3)[rng.integers(0, 3, 100)] * rng.choice([-1.0, 1.0], (100, 1))  # axis-aligned rays
     tmax = np.where(rng.random(4000) < 0.5, np.inf, rng.uniform(0.05, 1.0, 4000))  # open and short bands
-    tmin = rng.uniform(0.0, 0.05, 4000)
+    tmin = rng.uniform(-0.05, 0.05, 4000)  # below 0: the box test clamps at 0, the disk test does not
     counts = assert_same_hits(bvh, x, w, tmin, tmax)
     assert counts.mean() > 2 and (counts == 0).any()
 
@@ -233,16 +237,52 @@ def test_copies_and_pickles_get_their_own_walk_record():
     ref = collect_all(bvh, x, w, 1e-4, np.inf)
     for other in (pickle.loads(pickle.dumps(bvh)), copy.deepcopy(bvh)):
         assert other.walk[WALK_FN] == bvh.walk[WALK_FN]
-        assert other.wide.ctypes.data != bvh.wide.ctypes.data and not np.array_equal(other.walk[1:], bvh.walk[1:])
+        assert_record_points_into(other)
         del bvh  # the copy must not lean on the original's memory
         for a, b in zip(collect_all(other, x, w, 1e-4, np.inf), ref):
             np.testing.assert_array_equal(a, b)
         bvh = other
 
 
+def assert_record_points_into(bvh):
+    """Every pointer of the walk record refers to this tree's own arrays."""
+    n4 = int(bvh.walk[WALK_NODES])
+    boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + WIDTH)
+    assert bvh.walk[WALK_START] == bvh.start.ctypes.data and bvh.walk[WALK_COUNT] == bvh.count.ctypes.data
+    for field, arr in ((WALK_BOXES, boxes), (WALK_CHILD, child), (WALK_NCHILD, nchild), (WALK_SOA, soa)):
+        assert bvh.walk[field] == arr.ctypes.data
+
+
+@needs_native
+def test_replacing_fields_rebuilds_the_wide_tree():
+    """``_replace`` of any array rebuilds the 4-wide tree and its record; a hand-made record is not followed."""
+    h, n, r, rng = random_disks(9, m=2000, r_lo=0.01, r_hi=0.1)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 800)
+    half = bvh._replace(radii=bvh.radii * 0.5)  # the boxes still hold the full disks: conservative, so exact
+    assert_record_points_into(half)
+    counts = assert_same_hits(half, x, w, 1e-4, np.inf)
+    assert counts.sum() < collect_all(bvh, x, w, 1e-4, np.inf)[0].sum()
+    with pytest.raises(ValueError, match="derived"):
+        bvh._replace(wide=bvh.wide, radii=bvh.radii)
+    other = build_disk_bvh(*random_disks(10, m=2000, r_lo=0.01, r_hi=0.1)[:3])
+    foreign = DiskBVH(*other[:-2], *bvh[-2:])  # other's tree with bvh's wide tree and record, built by hand
+    ref = collect_all(without_native_walk(other), x, w, 1e-4, np.inf)
+    for a, b in zip(collect_all(foreign, x, w, 1e-4, np.inf), ref):
+        np.testing.assert_array_equal(a, b)
+
+
 # ----------------------------------------------------------------------------
 # The loader
 # ----------------------------------------------------------------------------
+
+
+@needs_native
+def test_a_compiler_command_with_arguments(monkeypatch, tmp_path):
+    monkeypatch.setenv("CC", f"{native.compiler()[0]} -w")
+    monkeypatch.setenv("REUSE_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_libraries", {})
+    assert native.kernel_address("disk_walk", "disk_walk4") != 0
 
 
 def test_switch_turns_the_native_walk_off(monkeypatch):

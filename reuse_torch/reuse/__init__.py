@@ -4,7 +4,7 @@ One concept per module, each importing only those above it in this list:
 
 - :mod:`.buffers`: float64 inputs at the numba seam; CSR rows from capped per-ray scratch;
 - :mod:`.morton`: the Morton order of points, in which the exact queries run (speed only);
-- :mod:`.wide_bvh`: the disk BVH collapsed 4 wide, for the native AVX2 walk (``native/disk_walk.c``);
+- :mod:`.wide_bvh`: the disk BVH collapsed 4 wide, for the native AVX walk (``native/disk_walk.c``);
 - :mod:`.bvh`: the disk BVH and its traversal (query step 1), native or numba;
 - :mod:`.segment_query`: every disk a segment crosses (the shrink step of the radii);
 - :mod:`.disk_query`: the pass-2 disk query, steps 1-6 (README, Method M6);

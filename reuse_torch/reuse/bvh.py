@@ -24,8 +24,8 @@ from numba import njit, prange
 
 from ..native import call_kernel
 from .buffers import as_f64
-from .wide_bvh import (IO_BACK, IO_CAP, IO_DIST, IO_F, IO_FIELDS, IO_SLOT, IO_STACK, IO_STACK_CAP, IO_T, IO_Z, WALK_FN,
-                       widen)
+from .wide_bvh import (IO_BACK, IO_CAP, IO_DIST, IO_F, IO_FIELDS, IO_SLOT, IO_STACK, IO_STACK_CAP, IO_T, IO_Z, WALK_COUNT,
+                       WALK_FN, WALK_START, widen)
 
 LEAF_SIZE = 16  # of 2-32, best at 256x256 (8 is 5 % faster at 128x128, 15 % slower at 256x256)
 #: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
@@ -69,6 +69,25 @@ class DiskBVH(NamedTuple):
     def __reduce__(self):
         # the walk record holds this process's addresses: a copy or an unpickled tree gets its own
         return _disk_bvh, tuple(self[:-2])
+
+
+_namedtuple_replace = DiskBVH._replace
+
+
+def _replace_rebuilt(self: DiskBVH, **fields) -> DiskBVH:
+    """``DiskBVH._replace``: a tree with some arrays replaced, its 4-wide tree and walk record rebuilt from them.
+
+    Only ``walk`` alone may be replaced as it is (:func:`without_native_walk`): the native walk reads its own
+    copies of the slots and pointers to ``start`` and ``count``, which must never outlive or disagree with them.
+    """
+    if set(fields) == {"walk"}:
+        return _namedtuple_replace(self, **fields)
+    if fields.keys() & {"wide", "walk"}:
+        raise ValueError("DiskBVH._replace: 'wide' and 'walk' are derived from the other fields")
+    return _disk_bvh(*_namedtuple_replace(self, **fields)[:-2])
+
+
+DiskBVH._replace = _replace_rebuilt  # typing.NamedTuple does not let the class body define _replace
 
 
 def _disk_bvh(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index) -> DiskBVH:
@@ -333,7 +352,10 @@ def _refit(node_lo, node_hi, left, right, start, count, lo, hi):
 
 
 def without_native_walk(bvh: DiskBVH) -> DiskBVH:
-    """The same tree with the native walk switched off: every query runs the numba walk (for comparisons)."""
+    """The same tree with the native walk switched off: its queries run the numba walk (for comparisons).
+
+    A copy, a pickle or a refit of it gets the native walk again (they rebuild the record).
+    """
     return bvh._replace(walk=np.zeros_like(bvh.walk))
 
 
@@ -412,10 +434,12 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     The native 4-wide walk answers when it is available (same hits, same
     bits, stored in another order); else :func:`collect_hits_binary`.
     """
-    if bvh.walk[WALK_FN] != 0:
+    walk = bvh.walk
+    if walk[WALK_FN] != 0 and walk[WALK_START] == bvh.start.ctypes.data and walk[WALK_COUNT] == bvh.count.ctypes.data:
+        # (a record that does not point at this tree's own leaves, e.g. one built by hand, gets the numba walk)
         ray = hits.ray
         ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
-        n_hits = call_kernel(bvh.walk[WALK_FN], bvh.walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
+        n_hits = call_kernel(walk[WALK_FN], walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
         if n_hits >= 0:
             return n_hits
     return collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)

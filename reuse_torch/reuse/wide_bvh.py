@@ -1,4 +1,4 @@
-"""The 4-wide disk BVH: the binary BVH collapsed for the native AVX2 walk (README, Method M13).
+"""The 4-wide disk BVH: the binary BVH collapsed for the native AVX walk (README, Method M13).
 
 The binary SAH tree of :mod:`.bvh` is collapsed top-down into nodes of up to
 four children (Wald et al. 2008, "Getting rid of packets"; Embree's BVH4):
@@ -110,7 +110,8 @@ def widen(node_lo, node_hi, left, right, start, count, centres, normals, radii,
     ``walk[WALK_FN]`` is the native walk's address, 0 when the native kernel
     is off or unavailable (the numba walk then runs); an empty BVH gets an
     all-zero record. The record's pointers refer to ``wide`` and to the
-    binary tree's ``start``, ``count``: valid while the DiskBVH holding all three lives.
+    binary tree's ``start``, ``count``: valid while the DiskBVH holding all three lives, which is why
+    ``DiskBVH._replace`` rebuilds them and a query checks that the record points at its tree's leaves.
     """
     walk = np.zeros(WALK_FIELDS, np.int64)
     m = radii.shape[0]

@@ -1,6 +1,6 @@
-/* Step 1 of the disk query on the 4-wide disk BVH, with AVX2 (README, Method M6.7 and M13).
+/* Step 1 of the disk query on the 4-wide disk BVH, with AVX (README, Method M6.7 and M13).
  *
- * The C twin of reuse_torch.reuse.bvh.collect_hits: every disk slot crossed by
+ * The C twin of reuse_torch.reuse.bvh.collect_hits_binary: every disk slot crossed by
  * the ray x + t w at tmin < t < tmax with f = |q - h| / R < 1. The 4-wide tree
  * (reuse_torch.reuse.wide_bvh) tests the boxes of a node's four children in
  * one slab test and a leaf's disks four at a time. Every box and disk
@@ -24,10 +24,9 @@
 
 enum { WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES };
 enum { IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP };
-/* soa rows: centre x, y, z, normal x, y, z, R^2 MISS_D2_FACTOR, R */
+/* soa rows: centre x, y, z, normal x, y, z, R^2 MISS_D2_FACTOR (the product bvh.py's pre-test uses, computed
+ * there, so the factor has one definition), R */
 enum { S_CX, S_CY, S_CZ, S_NX, S_NY, S_NZ, S_R2, S_R };
-
-#define MISS_D2_FACTOR (1.0 + 1e-9)
 
 /* Python's min(a, b) is b if b < a else a; _mm256_min_pd(x, y) is x < y ? x : y */
 #define PYMIN(a, b) _mm256_min_pd((b), (a))
