@@ -8,6 +8,7 @@ the twin whenever it cannot answer (README, Method M13).
 from __future__ import annotations
 
 import copy
+import gc
 import pickle
 import subprocess
 import tempfile
@@ -235,13 +236,15 @@ def test_copies_and_pickles_get_their_own_walk_record():
     bvh = build_disk_bvh(h, n, r)
     x, w = random_rays(rng, 300)
     ref = collect_all(bvh, x, w, 1e-4, np.inf)
-    for other in (pickle.loads(pickle.dumps(bvh)), copy.deepcopy(bvh)):
-        assert other.walk[WALK_FN] == bvh.walk[WALK_FN]
+    fn = bvh.walk[WALK_FN]
+    copies = (pickle.loads(pickle.dumps(bvh)), copy.deepcopy(bvh))
+    del bvh  # the copies must not lean on the original's memory
+    gc.collect()
+    for other in copies:
+        assert other.walk[WALK_FN] == fn
         assert_record_points_into(other)
-        del bvh  # the copy must not lean on the original's memory
         for a, b in zip(collect_all(other, x, w, 1e-4, np.inf), ref):
             np.testing.assert_array_equal(a, b)
-        bvh = other
 
 
 def assert_record_points_into(bvh):
