@@ -18,9 +18,10 @@ import numpy as np
 
 from reuse_torch.reuse.buffers import as_f64
 from reuse_torch.reuse.segment_query import segment_directions
-from reuse_torch.reuse.disk_query import (
+from reuse_torch.reuse.disk_query import DiskQueryResult
+from reuse_torch.reuse.surface_select import (
     _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS, SMALL_ACCEPTED, SMALL_SURFACE_LIMIT,
-    ZERO_WEIGHT, DiskQueryResult,
+    ZERO_WEIGHT,
 )
 from reuse_torch.reuse.radii import ANISOTROPY, K_NEIGHBOURS
 

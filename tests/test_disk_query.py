@@ -11,8 +11,8 @@ import torch
 from scipy.spatial import Delaunay
 
 from reuse_torch.reuse.bvh import build_disk_bvh, refit_disk_bvh
-from reuse_torch.reuse.disk_query import (_F, _N, _R, COUNTER_FIELDS, HULL_SHRINK, _covers, _first_conflict, _one_plane,
-                                          query_disks)
+from reuse_torch.reuse.disk_query import COUNTER_FIELDS, query_disks
+from reuse_torch.reuse.surface_select import _F, _N, _R, HULL_SHRINK, _covers, _first_conflict, _one_plane
 from reuse_torch.reuse.radii import compute_radii, knn_radii, radii_and_bvh
 from reuse_torch.reuse.segment_query import query_disks_segments
 

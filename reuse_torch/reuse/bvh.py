@@ -25,7 +25,7 @@ from numba import njit, prange
 from ..native import call_kernel
 from .buffers import as_f64
 from .wide_bvh import (IO_BACK, IO_CAP, IO_DIST, IO_F, IO_FIELDS, IO_SLOT, IO_STACK, IO_STACK_CAP, IO_T, IO_Z, WALK_COUNT,
-                       WALK_FN, WALK_START, widen)
+                       WALK_DISK_INDEX, WALK_FN, WALK_START, widen)
 
 LEAF_SIZE = 16  # of 2-32, best at 256x256 (8 is 5 % faster at 128x128, 15 % slower at 256x256)
 #: rays per driver batch: bounds the scratch memory to BATCH_RAYS * capacity entries
@@ -92,7 +92,7 @@ DiskBVH._replace = _replace_rebuilt  # typing.NamedTuple does not let the class 
 
 def _disk_bvh(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index) -> DiskBVH:
     """A :class:`DiskBVH` from its binary tree and slot-order disks, with its 4-wide tree and walk record."""
-    wide, walk = widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, MISS_D2_FACTOR)
+    wide, walk = widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index, MISS_D2_FACTOR)
     return DiskBVH(node_lo, node_hi, left, right, start, count, centres, normals, radii, disk_index, wide, walk)
 
 
@@ -435,14 +435,28 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     bits, stored in another order); else :func:`collect_hits_binary`.
     """
     walk = bvh.walk
-    if walk[WALK_FN] != 0 and walk[WALK_START] == bvh.start.ctypes.data and walk[WALK_COUNT] == bvh.count.ctypes.data:
-        # (a record that does not point at this tree's own leaves, e.g. one built by hand, gets the numba walk)
-        ray = hits.ray
-        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
-        n_hits = call_kernel(walk[WALK_FN], walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
+    if walk[WALK_FN] != 0 and record_matches(bvh):
+        n_hits = call_kernel(walk[WALK_FN], walk.ctypes.data, ray_record(hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax),
+                             hits.io.ctypes.data)
         if n_hits >= 0:
             return n_hits
     return collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)
+
+
+@njit(cache=True)
+def record_matches(bvh):
+    """Does ``bvh.walk`` point at this tree's own leaves and disk indices? (Else, e.g. for a record put in by hand,
+    the numba walk runs.)"""
+    walk = bvh.walk
+    return (walk[WALK_START] == bvh.start.ctypes.data and walk[WALK_COUNT] == bvh.count.ctypes.data
+            and walk[WALK_DISK_INDEX] == bvh.disk_index.ctypes.data)
+
+
+@njit(cache=True)
+def ray_record(ray, ox, oy, oz, wx, wy, wz, tmin, tmax):
+    """The native kernels' ray argument: ``ray`` [8] filled with x, w, tmin, tmax; returns its address."""
+    ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
+    return ray.ctypes.data
 
 
 @njit(cache=True, error_model="numpy")

@@ -8,8 +8,8 @@ reconstruction rays each:
    (the Morton order of where they meet the disks, so rays that read the
    same BVH nodes and disks run one after another): the exact disk query of
    each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
-   :func:`~.bvh.collect_hits`, the native 4-wide walk where it builds, its
-   ``_sorted_hits`` and ``_select_surface``;
+   :func:`~.disk_query.query_ray`, steps 1-5 in the native kernel where it
+   builds, else its numba twins;
    a ray with more hits than the buffer holds is re-run with a buffer sized
    from its count, as there), its entries (disk, u) kept in a row of its own;
 2. :func:`fold_pixels`, parallel over pixels: the weights
@@ -39,8 +39,9 @@ import numpy as np
 from numba import njit, prange
 
 from ..numba_math import luminance3
-from .bvh import CHUNK, collect_hits, hit_buffer
-from .disk_query import _F, HIT_CAP, NUM_COUNTERS, SMALL_SURFACE_LIMIT, _select_surface, _sorted_hits
+from .bvh import CHUNK
+from .disk_query import HIT_CAP, query_buffer, query_ray
+from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
 
 
@@ -54,16 +55,6 @@ def _pow2_at_least(n):
 
 
 @njit(cache=True)
-def _ray_scratch(cap):
-    """Per-ray scratch of the query for up to ``cap`` hits: (hits, k_z, k_pos, sd, sback, sid).
-
-    (numba caches this function by this file's stamp: a change to :class:`~.bvh.HitBuffer` must touch this file.)
-    """
-    return (hit_buffer(cap), np.empty(cap), np.empty(cap, np.int64), np.empty((cap, 8)),
-            np.empty(cap, np.bool_), np.empty(cap, np.int64))
-
-
-@njit(cache=True)
 def _grown(a, need):
     """``a`` [E] if it holds ``need`` entries, else a copy with room for the next power of two >= need."""
     if a.shape[0] >= need:
@@ -74,21 +65,19 @@ def _grown(a, need):
 
 
 @njit(cache=True, error_model="numpy")
-def _query_into(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, arcs, counters, r, disk, ray, w, n_e):
+def _query_into(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, counters, r, disk, ray, w, n_e):
     """Steps 1-6 for one ray r (disk hits with tmin < t < tmax), its entries (disk, ray r, u) written from n_e on.
 
     The entry buffers must have room for as many entries as the hit buffer
     has hits. Returns (n_e after, n_hits), n_e = -1 if unsupported and
     n_hits > capacity if the hit buffer overflowed (nothing written).
     """
-    hits, k_z, k_pos, sd, sback, sid = scratch
-    n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)
-    if n_hits > hits.slot.shape[0]:
-        return -1, n_hits
     for q in range(NUM_COUNTERS):
         counters[q] = 0
-    nk = _sorted_hits(n_hits, hits, bvh, k_z, k_pos, sd, sback, sid)
-    lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters)
+    n_hits, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, counters)
+    if n_hits > scratch.hits.slot.shape[0]:
+        return -1, n_hits
+    sd, sback, sid = scratch.sd, scratch.sback, scratch.sid
     if lo < 0:
         return -1, n_hits
     for i in range(lo, hi):
@@ -282,22 +271,22 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     n_chunks = (Q + CHUNK - 1) // CHUNK
     for t in prange(threads):
         cap = HIT_CAP
-        hits, k_z, k_pos, sd, sback, sid = _ray_scratch(cap)
-        arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
+        buf = query_buffer(cap)
+        sd, sback, sid = buf.sd, buf.sback, buf.sid
         counters = np.zeros(NUM_COUNTERS, np.int64)
         for c in range(t, n_chunks, threads):
             for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
                 # the steps of _query_into, written out: a call that passes the scratch costs 10 % of the query
                 r = order[i]
                 ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
-                nh = collect_hits(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], hits)
+                nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf, counters)
                 while nh > cap:  # re-run with room for every hit, as query_disks does
                     cap = _pow2_at_least(nh)
-                    hits, k_z, k_pos, sd, sback, sid = _ray_scratch(cap)
-                    nh = collect_hits(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], hits)
+                    buf = query_buffer(cap)
+                    sd, sback, sid = buf.sd, buf.sback, buf.sid
+                    nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
+                                                     counters)
                 ray_hits[r] = nh
-                nk = _sorted_hits(nh, hits, bvh, k_z, k_pos, sd, sback, sid)
-                lo, hi, total = _select_surface(nk, sd, sback, ox, oy, oz, wx, wy, wz, arcs, counters)
                 if lo < 0:
                     ent_n[r] = -1
                     continue
@@ -328,8 +317,7 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
     for t in prange(threads):
         slot_of = np.full(psi.shape[0], -1, np.int32)
         cap = HIT_CAP
-        scratch = _ray_scratch(cap)
-        arcs = np.empty((2, SMALL_SURFACE_LIMIT - 1))
+        scratch = query_buffer(cap)
         counters = np.zeros(NUM_COUNTERS, np.int64)
         disk, ray, w = np.empty(32 * n, np.int64), np.empty(32 * n, np.int64), np.empty(32 * n)
         fold = _fold_scratch(slot_of, 32 * n)
@@ -350,12 +338,12 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
                 ns += 1
                 if k > E:  # the row holds only E of them: query the ray again, with room for all its hits
                     cap = max(cap, _pow2_at_least(ray_hits[r]))
-                    if scratch[0].slot.shape[0] < cap:
-                        scratch = _ray_scratch(cap)
+                    if scratch.hits.slot.shape[0] < cap:
+                        scratch = query_buffer(cap)
                     if n_e + cap > disk.shape[0]:
                         disk, ray, w = _grown(disk, n_e + cap), _grown(ray, n_e + cap), _grown(w, n_e + cap)
                     n_e, _ = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                         dirs[r, 2], band[r, 0], band[r, 1], scratch, arcs, counters, r, disk, ray,
+                                         dirs[r, 2], band[r, 0], band[r, 1], scratch, counters, r, disk, ray,
                                          w, n_e)
                     continue
                 if n_e + E > disk.shape[0]:

@@ -22,8 +22,13 @@
 #include <math.h>
 #include <stdint.h>
 
-enum { WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES };
-enum { IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP };
+enum { WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES,
+       WALK_QUERY_FN, WALK_DISK_INDEX };
+enum { IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP,
+       IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL };
+/* the query's constants (disk_query.QUERY_CONSTANTS, one definition) and results (disk_query.RESULT_*) */
+enum { C_CONFLICT_EPS, C_PLANE_SLACK, C_SHRINK1, C_SHRINK2, C_SHRINK3, C_PI, C_TWO_PI, C_SMALL_LIMIT };
+enum { R_KEPT, R_LO, R_HI, R_MERGED, R_SMALL_ACCEPTED, R_ZERO_WEIGHT, R_FIELDS };
 /* soa rows: centre x, y, z, normal x, y, z, R^2 MISS_D2_FACTOR (the product bvh.py's pre-test uses, computed
  * there, so the factor has one definition), R */
 enum { S_CX, S_CY, S_CZ, S_NX, S_NY, S_NZ, S_R2, S_R };
@@ -38,7 +43,8 @@ static inline double safe_inv(double d) {
     return d >= 0.0 ? 1e30 : -1e30;
 }
 
-int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) {
+static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, const double *ray,
+                                                            const int64_t *io) {
     const double *boxes = (const double *)tree[WALK_BOXES];
     const int64_t *child = (const int64_t *)tree[WALK_CHILD], *nchild = (const int64_t *)tree[WALK_NCHILD];
     const int64_t *start = (const int64_t *)tree[WALK_START], *count = (const int64_t *)tree[WALK_COUNT];
@@ -142,4 +148,213 @@ int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) {
         }
     }
     return n;
+}
+
+int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) { return walk4(tree, ray, io); }
+
+
+/* ------------------------------------------------------------------------------------------------------------
+ * Steps 2-5 of the disk query: the C twins of reuse_torch.reuse.surface_select._sorted_hits and _select_surface
+ * (and of the functions it calls), operation for operation, so the same bits. A kept hit's row of sd [cap, 8] is
+ * (centre 3, normal 3, R, f).
+ * ------------------------------------------------------------------------------------------------------------ */
+enum { D_C = 0, D_N = 3, D_R = 6, D_F = 7 };
+#define SD(k, c) sd[8 * (k) + (c)]
+
+static inline double pymin(double a, double b) { return b < a ? b : a; } /* numba's min(a, b): Python's rule */
+static inline double pymax(double a, double b) { return b > a ? b : a; }
+
+/* Step 2 (_sorted_hits): drop near back faces, insertion-sort by (z, disk index), gather from the slot table */
+static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
+    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
+    const double *soa = (const double *)tree[WALK_SOA];
+    const int64_t *slot = (const int64_t *)io[IO_SLOT];
+    const double *f = (const double *)io[IO_F], *z = (const double *)io[IO_Z];
+    const uint8_t *back = (const uint8_t *)io[IO_BACK];
+    double *sd = (double *)io[IO_SD], *k_z = (double *)io[IO_KZ];
+    uint8_t *sback = (uint8_t *)io[IO_SBACK];
+    int64_t *sid = (int64_t *)io[IO_SID], *k_pos = (int64_t *)io[IO_KPOS];
+    int64_t nk = 0;
+    for (int64_t i = 0; i < n; i++) {
+        const int64_t s = slot[i];
+        const double z_i = z[i];
+        if (back[i] && z_i < soa[S_R * stride + s]) continue;
+        const int64_t id_i = disk_index[s];
+        int64_t j = nk - 1;
+        while (j >= 0 && (k_z[j] > z_i || (k_z[j] == z_i && sid[j] > id_i))) {
+            k_z[j + 1] = k_z[j], sid[j + 1] = sid[j], k_pos[j + 1] = k_pos[j], sback[j + 1] = sback[j];
+            j--;
+        }
+        k_z[j + 1] = z_i, sid[j + 1] = id_i, k_pos[j + 1] = i, sback[j + 1] = back[i];
+        nk++;
+    }
+    for (int64_t k = 0; k < nk; k++) {
+        const int64_t i = k_pos[k], s = slot[i];
+        for (int a = 0; a < 6; a++) SD(k, a) = soa[a * stride + s]; /* centre, normal: rows S_CX .. S_NZ */
+        SD(k, D_R) = soa[S_R * stride + s];
+        SD(k, D_F) = f[i];
+    }
+    return nk;
+}
+
+/* _conflict */
+static int conflict(const double *sd, const double *K, int64_t a, int64_t b, int back_a, int back_b) {
+    const double dx = SD(b, D_C) - SD(a, D_C), dy = SD(b, D_C + 1) - SD(a, D_C + 1), dz = SD(b, D_C + 2) - SD(a, D_C + 2);
+    if (fabs(SD(a, D_N) * dx + SD(a, D_N + 1) * dy + SD(a, D_N + 2) * dz) < pymin(SD(a, D_R), SD(b, D_R))) return 0;
+    const double length = sqrt(dx * dx + dy * dy + dz * dz);
+    double ux = 0.0, uy = 0.0, uz = 0.0;
+    if (length > 0.0) ux = dx / length, uy = dy / length, uz = dz / length;
+    const double sgn_a = back_a ? -1.0 : 1.0, sgn_b = back_b ? -1.0 : 1.0;
+    const double c_a = sgn_a * SD(a, D_N) * ux + sgn_a * SD(a, D_N + 1) * uy + sgn_a * SD(a, D_N + 2) * uz;
+    const double c_b = -(sgn_b * SD(b, D_N) * ux + sgn_b * SD(b, D_N + 1) * uy + sgn_b * SD(b, D_N + 2) * uz);
+    const double eps = K[C_CONFLICT_EPS];
+    if (c_a >= -eps && c_b >= -eps) return 0;
+    return !(c_a <= eps && c_b <= eps);
+}
+
+/* _one_plane */
+static int one_plane(const double *sd, const double *K, int64_t first, int64_t nk) {
+    const double fx = SD(first, D_N), fy = SD(first, D_N + 1), fz = SD(first, D_N + 2);
+    const double gx = SD(first, D_C), gy = SD(first, D_C + 1), gz = SD(first, D_C + 2);
+    double lo = fx * gx + fy * gy + fz * gz, hi = lo;
+    double r_min = SD(first, D_R), dev2 = 0.0, ext2 = 0.0, mag = 0.0;
+    for (int64_t k = first; k < nk; k++) {
+        const double p = fx * SD(k, D_C) + fy * SD(k, D_C + 1) + fz * SD(k, D_C + 2);
+        lo = pymin(lo, p), hi = pymax(hi, p), r_min = pymin(r_min, SD(k, D_R));
+        const double ax = SD(k, D_N) - fx, ay = SD(k, D_N + 1) - fy, az = SD(k, D_N + 2) - fz;
+        const double bx = SD(k, D_C) - gx, by = SD(k, D_C + 1) - gy, bz = SD(k, D_C + 2) - gz;
+        dev2 = pymax(dev2, ax * ax + ay * ay + az * az), ext2 = pymax(ext2, bx * bx + by * by + bz * bz);
+        mag = pymax(pymax(pymax(mag, fabs(SD(k, D_C))), fabs(SD(k, D_C + 1))), fabs(SD(k, D_C + 2)));
+    }
+    const double slack = K[C_PLANE_SLACK];
+    const double bound = (hi - lo) + 2.0 * sqrt(dev2 * ext2) * (1.0 + slack) + slack * mag;
+    return bound < r_min;
+}
+
+/* _surface_end and _first_conflict */
+static int64_t surface_end(const double *sd, const uint8_t *sback, const double *K, int64_t first, int64_t nk) {
+    if (one_plane(sd, K, first, nk)) return nk;
+    for (int64_t b = first + 1; b < nk; b++)
+        for (int64_t a = first; a < b; a++)
+            if (conflict(sd, K, a, b, sback[a], sback[b])) return b;
+    return nk;
+}
+
+/* _wrap */
+static inline double wrap(double a, double two_pi) {
+    while (a < 0.0) a += two_pi;
+    while (a >= two_pi) a -= two_pi;
+    return a;
+}
+
+/* numba_math.onb (Duff et al. 2017) */
+static inline void onb(double nx, double ny, double nz, double t[3], double b[3]) {
+    const double sign = nz >= 0.0 ? 1.0 : -1.0, a = -1.0 / (sign + nz), bb = nx * ny * a;
+    t[0] = 1.0 + sign * nx * nx * a, t[1] = sign * bb, t[2] = -sign * nx;
+    b[0] = bb, b[1] = sign + ny * ny * a, b[2] = -ny;
+}
+
+/* _covers: do the shrunken footprints of sorted hits lo..hi (1-3 disks) cover the ray? */
+static int covers(const double *sd, const double *K, double *arc_start, double *arc_width, int64_t lo, int64_t hi,
+                  const double *ray) {
+    const double ox = ray[0], oy = ray[1], oz = ray[2], pi = K[C_PI], two_pi = K[C_TWO_PI];
+    const int64_t m = hi - lo;
+    const double shrink = m == 1 ? K[C_SHRINK1] : (m == 2 ? K[C_SHRINK2] : K[C_SHRINK3]);
+    for (int64_t i = lo; i < hi; i++)
+        if (SD(i, D_F) < shrink) return 1;
+    double e1[3], e2[3], ta[3], tb[3];
+    onb(ray[3], ray[4], ray[5], e1, e2);
+    for (int64_t i = 0; i < m; i++) {
+        const int64_t k = lo + i;
+        const double hx = SD(k, D_C) - ox, hy = SD(k, D_C + 1) - oy, hz = SD(k, D_C + 2) - oz;
+        const double cx = hx * e1[0] + hy * e1[1] + hz * e1[2], cy = hx * e2[0] + hy * e2[1] + hz * e2[2];
+        onb(SD(k, D_N), SD(k, D_N + 1), SD(k, D_N + 2), ta, tb);
+        const double rr = shrink * SD(k, D_R);
+        const double ux = rr * (ta[0] * e1[0] + ta[1] * e1[1] + ta[2] * e1[2]);
+        const double uy = rr * (ta[0] * e2[0] + ta[1] * e2[1] + ta[2] * e2[2]);
+        const double vx = rr * (tb[0] * e1[0] + tb[1] * e1[1] + tb[2] * e1[2]);
+        const double vy = rr * (tb[0] * e2[0] + tb[1] * e2[1] + tb[2] * e2[2]);
+        const double big_a = cx * vy - cy * vx, big_b = -(cx * uy - cy * ux), big_c = ux * vy - uy * vx;
+        const double rho = sqrt(big_a * big_a + big_b * big_b);
+        if (rho <= fabs(big_c)) return 1;
+        const double phi = atan2(big_b, big_a), delta = acos(-big_c / rho);
+        const double th1 = phi + delta, th2 = phi - delta;
+        const double g1 = atan2(cy + cos(th1) * uy + sin(th1) * vy, cx + cos(th1) * ux + sin(th1) * vx);
+        const double g2 = atan2(cy + cos(th2) * uy + sin(th2) * vy, cx + cos(th2) * ux + sin(th2) * vx);
+        const double d = wrap(g2 - g1, two_pi);
+        if (d <= pi) arc_start[i] = g1, arc_width[i] = d;
+        else arc_start[i] = g2, arc_width[i] = two_pi - d;
+    }
+    for (int64_t i = 0; i < m; i++) {
+        int fits = 1;
+        for (int64_t j = 0; j < m; j++)
+            if (wrap(arc_start[j] - arc_start[i], two_pi) + arc_width[j] >= pi) {
+                fits = 0;
+                break;
+            }
+        if (fits) return 0;
+    }
+    return 1;
+}
+
+/* _select_surface: the accepted surface lo..hi with normaliser total (lo = hi = -1: unsupported) */
+static void select_surface(const int64_t *io, const double *ray, int64_t nk, int64_t *res, double *total_out) {
+    const double *sd = (const double *)io[IO_SD], *K = (const double *)io[IO_CONST];
+    const uint8_t *sback = (const uint8_t *)io[IO_SBACK];
+    double *arcs = (double *)io[IO_ARCS];
+    const int64_t small = (int64_t)K[C_SMALL_LIMIT];
+    int64_t first = 0, merged_from = 0;
+    while (first < nk) {
+        const int64_t end = surface_end(sd, sback, K, first, nk);
+        if (end < nk && end - merged_from < small) {
+            if (covers(sd, K, arcs, arcs + (small - 1), merged_from, end, ray)) {
+                res[R_SMALL_ACCEPTED]++;
+            } else {
+                res[R_MERGED]++;
+                first = end;
+                continue;
+            }
+        }
+        double total = 0.0;
+        for (int64_t i = merged_from; i < end; i++) total += 1.0 - SD(i, D_F);
+        if (total > 0.0) {
+            res[R_LO] = merged_from, res[R_HI] = end, *total_out = total;
+            return;
+        }
+        res[R_ZERO_WEIGHT]++;
+        merged_from = end;
+        first = end;
+    }
+    res[R_LO] = -1, res[R_HI] = -1, *total_out = 0.0;
+}
+
+/* Steps 1-5 of the disk query for one ray: the walk, then sorted_hits and select_surface.
+ *
+ * io is the query buffer's record (disk_query.query_buffer): the hit buffer's fields, then the step-2 arrays
+ * (sd, sback, sid and the sort's scratch), the arcs scratch [2, SMALL_LIMIT - 1], the constants, the
+ * result [R_FIELDS] (int64) and the total [1] (double). Returns the walk's answer: the number of
+ * hits (nothing else computed if it exceeds io[IO_CAP]) or -1 (the caller runs the numba twin).
+ */
+int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
+    int64_t *res = (int64_t *)io[IO_RESULT];
+    double *total = (double *)io[IO_TOTAL];
+    for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
+    *total = 0.0;
+    const int64_t n = walk4(tree, ray, io);
+    if (n < 0 || n > io[IO_CAP]) return n;
+    const int64_t nk = sorted_hits(tree, io, n);
+    res[R_KEPT] = nk;
+    select_surface(io, ray, nk, res, total);
+    return n;
+}
+
+/* Steps 3-5 alone on the nk = *kept hits already in the query buffer's sd and sback (results as disk_query4's):
+ * the selection's entry point for tests, which fill sd with arbitrary hits and compare it with its numba twin. */
+int64_t disk_select4(const int64_t *kept, const double *ray, const int64_t *io) {
+    int64_t *res = (int64_t *)io[IO_RESULT];
+    double *total = (double *)io[IO_TOTAL];
+    for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
+    res[R_KEPT] = *kept;
+    select_surface(io, ray, *kept, res, total);
+    return res[R_LO];
 }

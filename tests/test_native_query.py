@@ -1,0 +1,240 @@
+"""Tests for the native per-ray disk query (``disk_query4`` in reuse/native/disk_walk.c, README, Method M13).
+
+The native kernel runs query steps 1-5 of a ray in one call: the 4-wide walk,
+the sort (the twin of ``surface_select._sorted_hits``) and the surface selection
+(the twin of ``surface_select._select_surface``). It must give the numba twins'
+answers bit for bit: the same kept hits in the same order, the same accepted
+surface, normaliser and counters, on inputs that reach every branch of the
+selection (conflicts, small surfaces that cover the ray or merge, several
+surfaces), and it must hand a ray it cannot answer to the twins.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numba import njit
+
+import reuse_torch.reuse as reuse_pkg
+from reuse_torch import native
+from reuse_torch.native import call_kernel
+from reuse_torch.reuse.bvh import STACK, build_disk_bvh, refit_disk_bvh, without_native_walk
+from reuse_torch.reuse.disk_query import (COUNTER_FIELDS, QUERY_CONSTANTS, RESULT_HI, RESULT_LO, RESULT_MERGED,
+                                          RESULT_SMALL_ACCEPTED, query_buffer, query_disks, query_ray)
+from reuse_torch.reuse.surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, HULL_SHRINK, MERGED, NUM_COUNTERS,
+                                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, _select_surface)
+from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_QUERY_FN
+
+from .synthetic import cornell_like_samples, cosine_directions
+from .test_disk_query import random_disks, random_rays
+from .test_wide_bvh import needs_native
+
+
+@njit  # not cached: numba would keep it while the library functions it calls change
+def _query_all(bvh, x, w, tmin, tmax, cap, stack_cap, out_int, out_total, out_sd, out_sid, out_sback, out_counters):
+    """query_ray for each ray: (hits, kept, lo, hi), the total, the kept rows and the counters it adds."""
+    buf = query_buffer(cap)
+    buf.hits.io[IO_STACK_CAP] = stack_cap
+    for i in range(x.shape[0]):
+        counters = np.zeros(NUM_COUNTERS, np.int64)
+        nh, nk, lo, hi, total = query_ray(bvh, x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1], w[i, 2], tmin[i], tmax[i],
+                                          buf, counters)
+        out_int[i, 0], out_int[i, 1], out_int[i, 2], out_int[i, 3] = nh, nk, lo, hi
+        out_total[i] = total
+        out_counters[i] = counters
+        for k in range(nk):
+            out_sd[i, k] = buf.sd[k]
+            out_sid[i, k] = buf.sid[k]
+            out_sback[i, k] = buf.sback[k]
+
+
+def query_all(bvh, x, w, tmin, tmax, cap=256, stack_cap=STACK):
+    R = x.shape[0]
+    out = (np.zeros((R, 4), np.int64), np.zeros(R), np.zeros((R, cap, 8)), np.full((R, cap), -1, np.int64),
+           np.zeros((R, cap), np.bool_), np.zeros((R, NUM_COUNTERS), np.int64))
+    tmin = np.broadcast_to(np.asarray(tmin, float), (R,)).copy()
+    tmax = np.broadcast_to(np.asarray(tmax, float), (R,)).copy()
+    _query_all(bvh, np.ascontiguousarray(x, float), np.ascontiguousarray(w, float), tmin, tmax, cap, stack_cap, *out)
+    return out
+
+
+def assert_same_answers(bvh, x, w, tmin, tmax, cap=256, **kw):
+    """query_ray with the native kernel == query_ray by the numba twins, every output bit for bit."""
+    assert bvh.walk[WALK_QUERY_FN] != 0
+    a = query_all(bvh, x, w, tmin, tmax, cap, **kw)
+    b = query_all(without_native_walk(bvh), x, w, tmin, tmax, cap)
+    for name, u, v in zip(("hits, kept, lo, hi", "total", "sd", "sid", "sback", "counters"), a, b):
+        assert u.dtype == v.dtype
+        same = np.array_equal(u.view(np.int64), v.view(np.int64)) if u.dtype == np.float64 else np.array_equal(u, v)
+        assert same, f"the native query and its numba twins differ in {name}"
+    return a
+
+
+def branches_reached(answers) -> dict:
+    ints, _, _, _, _, counters = answers
+    return {"hits": (ints[:, 0] > 0).mean(), "unsupported": (ints[:, 2] < 0).mean(),
+            "surfaces behind": ((ints[:, 2] >= 0) & (ints[:, 3] < ints[:, 1])).mean(), "merged": (counters[:, MERGED] > 0).mean(),
+            "small accepted": (counters[:, SMALL_ACCEPTED] > 0).mean(), "culled": (ints[:, 1] < ints[:, 0]).mean()}
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_native_query_equals_numba_twins_on_random_disks(seed):
+    """Random disks in a unit cube: conflicts, near back faces and small surfaces on most rays."""
+    h, n, r, rng = random_disks(seed, m=3000, r_lo=0.01, r_hi=0.08)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 3000)
+    w[:200] = np.eye(3)[rng.integers(0, 3, 200)] * rng.choice([-1.0, 1.0], (200, 1))  # axis-aligned rays
+    tmax = np.where(rng.random(3000) < 0.5, np.inf, rng.uniform(0.05, 1.0, 3000))
+    answers = assert_same_answers(bvh, x, w, 1e-4, tmax)
+    reached = branches_reached(answers)
+    assert all(v > 0.005 for v in reached.values()), reached
+
+
+@needs_native
+def test_native_query_equals_numba_twins_in_a_cornell_like_room():
+    """Walls meeting at edges: one-plane rays, corners with two surfaces, zero-thickness boxes."""
+    h, n, o = cornell_like_samples(6000, seed=2)
+    r = np.full(len(h), 0.05)
+    bvh = refit_disk_bvh(build_disk_bvh(h, n, r * 2), r)
+    rng = np.random.default_rng(3)
+    answers = assert_same_answers(bvh, h + 1e-4 * n, cosine_directions(n, rng), 1e-4, np.inf)
+    reached = branches_reached(answers)
+    assert reached["hits"] > 0.5 and reached["small accepted"] > 0 and reached["merged"] > 0, reached
+
+
+@needs_native
+def test_native_query_counts_hits_beyond_the_buffer():
+    """A ray with more hits than the buffer holds gets only its count (the caller re-runs it)."""
+    h, n, r, rng = random_disks(4, m=2000, r_lo=0.2, r_hi=0.4)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 400)
+    ints = assert_same_answers(bvh, x, w, 1e-4, np.inf, cap=8)[0]
+    over = ints[:, 0] > 8
+    assert over.any() and (~over).any()
+    assert (ints[over, 1] == 0).all() and (ints[over, 2] == -1).all()
+
+
+@needs_native
+def test_native_query_hands_a_stack_overflow_to_the_twins():
+    h, n, r, rng = random_disks(5, m=3000, r_lo=0.01, r_hi=0.1)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 600)
+    tiny = query_all(bvh, x, w, 1e-4, np.inf, stack_cap=5)  # the kernel refuses most rays: -1, then the twins
+    ref = query_all(without_native_walk(bvh), x, w, 1e-4, np.inf)
+    for a, b in zip(tiny, ref):
+        np.testing.assert_array_equal(a, b)
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1])
+def test_query_disks_is_the_same_with_and_without_the_native_kernels(seed):
+    h, n, r, rng = random_disks(seed, m=1500, r_lo=0.02, r_hi=0.12)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 3000)
+    a, b = query_disks(bvh, x, w, 1e-4), query_disks(without_native_walk(bvh), x, w, 1e-4)
+    for field in ("ray_ptr", "disk_idx", "supported", *COUNTER_FIELDS):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert np.array_equal(a.weight.view(np.int64), b.weight.view(np.int64))
+
+
+def test_the_kernel_constants_follow_the_c_enum():
+    """QUERY_CONSTANTS is read by position in C: its order must be the C_* enum's."""
+    source = (Path(reuse_pkg.__file__).parent / "native" / "disk_walk.c").read_text()
+    enum = source.split("enum { C_CONFLICT_EPS")[1].split("}")[0]
+    names = ["C_CONFLICT_EPS"] + [s.strip() for s in enum.split(",") if s.strip()]
+    values = dict(C_CONFLICT_EPS=CONFLICT_EPS, C_PLANE_SLACK=_PLANE_SLACK, C_SHRINK1=HULL_SHRINK[0],
+                  C_SHRINK2=HULL_SHRINK[1], C_SHRINK3=HULL_SHRINK[2], C_PI=np.pi, C_TWO_PI=_TWO_PI,
+                  C_SMALL_LIMIT=float(SMALL_SURFACE_LIMIT))
+    assert list(QUERY_CONSTANTS) == [values[k] for k in names]
+
+
+def test_the_switch_turns_the_native_query_off_too(monkeypatch):
+    monkeypatch.setenv(native.ENV_SWITCH, "0")
+    bvh = build_disk_bvh(*random_disks(0, m=50)[:3])
+    assert bvh.walk[WALK_FN] == 0 and bvh.walk[WALK_QUERY_FN] == 0
+
+
+def jittered_sheets(seed, m=4000):
+    """Disks on random planes with normals jittered by about the conflict tolerance (2 degrees), a few of them
+    duplicated exactly: the selection's borderline cases (c_a, c_b near +-sin 2 deg, depth ties, small surfaces)."""
+    rng = np.random.default_rng(seed)
+    planes = rng.normal(size=(40, 3))
+    planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+    which = rng.integers(0, 40, m)
+    h = rng.random((m, 3))
+    h -= ((h - 0.5) * planes[which]).sum(1, keepdims=True) * planes[which] * rng.uniform(0.9, 1.0, (m, 1))
+    n = planes[which] + rng.normal(scale=np.sin(np.radians(2.0)), size=(m, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    r = rng.uniform(0.01, 0.06, m)
+    dup = rng.integers(0, m, m // 20)
+    return np.vstack([h, h[dup]]), np.vstack([n, n[dup]]), np.concatenate([r, r[dup] * 0.7]), rng
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1])
+def test_native_query_equals_numba_twins_on_borderline_surfaces(seed):
+    h, n, r, rng = jittered_sheets(seed)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 6000)
+    reached = branches_reached(assert_same_answers(bvh, x, w, 1e-4, np.inf))
+    assert all(v > 0.005 for v in reached.values()), reached
+
+
+@njit  # not cached, as above
+def _select_both(address, sd_all, sback_all, nks, rays, out_native, out_twin):
+    """Steps 3-5 on given hits: the C ``disk_select4`` and the numba ``_select_surface``, (lo, hi, total bits, counters)."""
+    buf = query_buffer(sd_all.shape[1])
+    kept = np.zeros(1, np.int64)
+    for i in range(nks.shape[0]):
+        nk = nks[i]
+        buf.sd[:nk] = sd_all[i, :nk]
+        buf.sback[:nk] = sback_all[i, :nk]
+        ray = buf.hits.ray
+        ray[:6] = rays[i]
+        kept[0] = nk
+        call_kernel(address, kept.ctypes.data, ray.ctypes.data, buf.io.ctypes.data)
+        res = buf.result
+        out_native[i, 0], out_native[i, 1] = res[RESULT_LO], res[RESULT_HI]
+        out_native[i, 2] = buf.total[:1].view(np.int64)[0]
+        out_native[i, 3], out_native[i, 4] = res[RESULT_MERGED], res[RESULT_SMALL_ACCEPTED]
+        counters = np.zeros(NUM_COUNTERS, np.int64)
+        lo, hi, total = _select_surface(nk, buf.sd, buf.sback, rays[i, 0], rays[i, 1], rays[i, 2], rays[i, 3],
+                                        rays[i, 4], rays[i, 5], buf.arcs, counters)
+        tot = np.empty(1)
+        tot[0] = total
+        out_twin[i, 0], out_twin[i, 1], out_twin[i, 2] = lo, hi, tot.view(np.int64)[0]
+        out_twin[i, 3], out_twin[i, 4] = counters[MERGED], counters[SMALL_ACCEPTED]
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_native_selection_equals_its_twin_on_arbitrary_hits(seed):
+    """Steps 3-5 fuzzed directly: 1-7 hits near the ray with normals near the conflict tolerance and near
+    perpendicular to their offsets, f anywhere in [0, 1); every branch of the conflict test and of the coverage
+    test is decided by the inputs, not by what a ray query happens to produce."""
+    address = native.kernel_address("disk_walk", "disk_select4")
+    assert address != 0
+    rng = np.random.default_rng(seed)
+    R, cap = 20000, 8
+    nks = rng.integers(1, 8, R)
+    w = rng.normal(size=(R, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    x = rng.normal(size=(R, 3)) * 0.1
+    t = np.sort(rng.uniform(0.5, 1.5, (R, cap)), axis=1)
+    lateral = rng.normal(size=(R, cap, 3)) * rng.choice([0.005, 0.03, 0.1], (R, 1, 1))
+    centres = x[:, None] + t[..., None] * w[:, None] + lateral
+    base = rng.normal(size=(R, 1, 3)) + rng.choice([0.0, 1.0], (R, cap, 1)) * rng.normal(size=(R, cap, 3))
+    normals = base + rng.normal(scale=np.sin(np.radians(2.0)), size=(R, cap, 3))
+    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
+    radii = rng.uniform(0.005, 0.08, (R, cap, 1))
+    f = np.where(rng.random((R, cap, 1)) < 0.5, rng.random((R, cap, 1)), rng.uniform(0.7, 1.0, (R, cap, 1)))
+    sd = np.concatenate([centres, normals, radii, f], axis=2)
+    sback = rng.random((R, cap)) < 0.3
+    a, b = np.zeros((R, 5), np.int64), np.zeros((R, 5), np.int64)
+    _select_both(address, sd, sback, nks, np.hstack([x, w]), a, b)
+    np.testing.assert_array_equal(a, b)
+    assert (a[:, 3] > 0).mean() > 0.05 and (a[:, 4] > 0).mean() > 0.05  # merged and covering small surfaces
+    assert (a[:, 1] < nks).mean() > 0.05  # surfaces behind the accepted one
