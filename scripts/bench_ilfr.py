@@ -13,9 +13,9 @@ Everything is measured in one run, on one machine state (README, Method M13):
    i.e. wall time x cores / rays, with the fused trace kernel's share split
    into its steps (camera ray and primary hit, shading at x, NEE shadow ray,
    scene ray, BSDF-sampled light) by timing it stopped after each step;
-   and the disk walk two ways side by side: pass 2 at N / 4 with the native
-   4-wide AVX walk and with its numba twin, alternated twice (images
-   checked equal), as the ratio of their CPU times;
+   and the disk query two ways side by side: pass 2 at N / 4 with the native
+   kernels (the 4-wide AVX walk and query steps 2-5 in C) and with their numba
+   twins, alternated twice (images checked equal), as the ratio of their CPU times;
 3. ``--memory``: peak resident memory of a full ILFR render at 512x512,
    N = ``--memory-n`` (512; run in a fresh process, so earlier renders do not count);
 4. ``--scaling``: pass-2 time against P x N, P from 64x64 to 512x512 at
@@ -121,7 +121,8 @@ def peak_rss_gb() -> float:
 
 
 def walk_ab(scene, tracer, disks: Disks, n: int, reps: int = 2) -> dict:
-    """Pass 2 with the native disk walk and with its numba twin, alternated: CPU s of each (fastest) and the ratios.
+    """Pass 2 with the native disk query kernels and with their numba twins, alternated: CPU s of each (fastest) and
+    the ratios.
 
     Both must give the same image (README, Method M13); ``native`` is False
     when the native walk did not build here (then there is nothing to compare).
@@ -204,7 +205,8 @@ def print_rows(rows: list[dict]) -> None:
         if not ab["native"]:
             print(f"  disk walk: the numba walk (the native one did not build here, or {native.ENV_SWITCH}=0)")
             continue
-        print(f"  disk walk, side by side at N={ab['n']} (fastest of 2 each, same image): native 4-wide AVX / numba "
+        print(f"  disk query, side by side at N={ab['n']} (fastest of 2 each, same image): native (4-wide AVX walk, "
+              f"steps 2-5 in C) / numba twins "
               f"= x{ab['pass2_ratio']:.2f} pass-2 CPU ({ab['pass2_cpu_s']['native']:.1f} / "
               f"{ab['pass2_cpu_s']['numba']:.1f} s), x{ab['query_fold_ratio']:.2f} disk query + fold CPU")
 

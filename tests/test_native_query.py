@@ -11,6 +11,7 @@ surfaces), and it must hand a ray it cannot answer to the twins.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +20,18 @@ from numba import njit
 
 import reuse_torch.reuse as reuse_pkg
 from reuse_torch import native
+from reuse_torch.integrators.ilfr import indirect_mask, reconstruct, sample_indirect
 from reuse_torch.native import call_kernel
-from reuse_torch.reuse.bvh import STACK, build_disk_bvh, refit_disk_bvh, without_native_walk
-from reuse_torch.reuse.disk_query import (COUNTER_FIELDS, QUERY_CONSTANTS, RESULT_HI, RESULT_LO, RESULT_MERGED,
-                                          RESULT_SMALL_ACCEPTED, query_buffer, query_disks, query_ray)
+from reuse_torch.reuse.bvh import STACK, DiskBVH, build_disk_bvh, refit_disk_bvh, without_native_walk
+from reuse_torch.reuse.disk_query import (COUNTER_FIELDS, QUERY_CONSTANTS, RESULT_HI, RESULT_KEPT, RESULT_LO,
+                                          RESULT_MERGED, RESULT_SMALL_ACCEPTED, RESULT_ZERO_WEIGHT, query_buffer,
+                                          query_disks, query_ray)
+from reuse_torch.reuse.disks import Disks
 from reuse_torch.reuse.surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, HULL_SHRINK, MERGED, NUM_COUNTERS,
-                                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, _select_surface)
+                                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _select_surface)
 from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_QUERY_FN
+from reuse_torch.scene import get_scene
+from reuse_torch.tracer import Tracer
 
 from .synthetic import cornell_like_samples, cosine_directions
 from .test_disk_query import random_disks, random_rays
@@ -126,6 +132,40 @@ def test_native_query_hands_a_stack_overflow_to_the_twins():
     ref = query_all(without_native_walk(bvh), x, w, 1e-4, np.inf)
     for a, b in zip(tiny, ref):
         np.testing.assert_array_equal(a, b)
+    answers = _native_query_answers(bvh, x, w, 1e-4, np.inf, 5)
+    assert (answers == -1).mean() > 0.5, "the native query should have refused most of these rays"
+
+
+@njit  # not cached, as above
+def _native_query_answers(bvh, x, w, tmin, tmax, stack_cap):
+    """What ``disk_query4`` itself returns for each ray (-1: it would overflow its stack)."""
+    buf = query_buffer(64)
+    buf.hits.io[IO_STACK_CAP] = stack_cap  # the hit buffer's record is a view of the query buffer's
+    out = np.empty(x.shape[0], np.int64)
+    for i in range(x.shape[0]):
+        ray = buf.hits.ray
+        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = x[i, 0], x[i, 1], x[i, 2], w[i, 0], \
+            w[i, 1], w[i, 2], tmin, tmax
+        out[i] = call_kernel(bvh.walk[WALK_QUERY_FN], bvh.walk.ctypes.data, ray.ctypes.data, buf.io.ctypes.data)
+    return out
+
+
+@needs_native
+def test_the_native_walk_with_the_numba_steps_and_a_foreign_record():
+    """Two more routes give the twins' answers: the native walk with numba steps 2-5 (no query kernel in the
+    record), and a tree carrying another tree's record, which must not be followed."""
+    h, n, r, rng = random_disks(6, m=2000, r_lo=0.01, r_hi=0.08)
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 1500)
+    ref = query_all(without_native_walk(bvh), x, w, 1e-4, np.inf)
+    walk_only = bvh.walk.copy()
+    walk_only[WALK_QUERY_FN] = 0
+    other = build_disk_bvh(*random_disks(7, m=2000, r_lo=0.01, r_hi=0.08)[:3])
+    foreign = DiskBVH(*bvh[:-2], *other[-2:])
+    for route in (bvh._replace(walk=walk_only), foreign):
+        for a, b in zip(query_all(route, x, w, 1e-4, np.inf), ref):
+            np.testing.assert_array_equal(a, b)
+    assert ref[0][:, 0].sum() > 0
 
 
 @needs_native
@@ -134,7 +174,9 @@ def test_query_disks_is_the_same_with_and_without_the_native_kernels(seed):
     h, n, r, rng = random_disks(seed, m=1500, r_lo=0.02, r_hi=0.12)
     bvh = build_disk_bvh(h, n, r)
     x, w = random_rays(rng, 3000)
-    a, b = query_disks(bvh, x, w, 1e-4), query_disks(without_native_walk(bvh), x, w, 1e-4)
+    caps = dict(hit_cap=16, out_cap=4)  # small buffers: many rays are re-run with larger ones
+    a, b = query_disks(bvh, x, w, 1e-4, **caps), query_disks(without_native_walk(bvh), x, w, 1e-4, **caps)
+    assert a.num_retried == b.num_retried > 0
     for field in ("ray_ptr", "disk_idx", "supported", *COUNTER_FIELDS):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert np.array_equal(a.weight.view(np.int64), b.weight.view(np.int64))
@@ -185,7 +227,8 @@ def test_native_query_equals_numba_twins_on_borderline_surfaces(seed):
 
 @njit  # not cached, as above
 def _select_both(address, sd_all, sback_all, nks, rays, out_native, out_twin):
-    """Steps 3-5 on given hits: the C ``disk_select4`` and the numba ``_select_surface``, (lo, hi, total bits, counters)."""
+    """Steps 3-5 on given hits: the C ``disk_select4`` and the numba ``_select_surface``: lo, hi, total bits, the
+    merged, small-accepted and zero-weight counts, and the hits kept."""
     buf = query_buffer(sd_all.shape[1])
     kept = np.zeros(1, np.int64)
     for i in range(nks.shape[0]):
@@ -200,6 +243,7 @@ def _select_both(address, sd_all, sback_all, nks, rays, out_native, out_twin):
         out_native[i, 0], out_native[i, 1] = res[RESULT_LO], res[RESULT_HI]
         out_native[i, 2] = buf.total[:1].view(np.int64)[0]
         out_native[i, 3], out_native[i, 4] = res[RESULT_MERGED], res[RESULT_SMALL_ACCEPTED]
+        out_native[i, 5], out_native[i, 6] = res[RESULT_ZERO_WEIGHT], res[RESULT_KEPT]
         counters = np.zeros(NUM_COUNTERS, np.int64)
         lo, hi, total = _select_surface(nk, buf.sd, buf.sback, rays[i, 0], rays[i, 1], rays[i, 2], rays[i, 3],
                                         rays[i, 4], rays[i, 5], buf.arcs, counters)
@@ -207,6 +251,7 @@ def _select_both(address, sd_all, sback_all, nks, rays, out_native, out_twin):
         tot[0] = total
         out_twin[i, 0], out_twin[i, 1], out_twin[i, 2] = lo, hi, tot.view(np.int64)[0]
         out_twin[i, 3], out_twin[i, 4] = counters[MERGED], counters[SMALL_ACCEPTED]
+        out_twin[i, 5], out_twin[i, 6] = counters[ZERO_WEIGHT], nk
 
 
 @needs_native
@@ -231,10 +276,27 @@ def test_native_selection_equals_its_twin_on_arbitrary_hits(seed):
     normals /= np.linalg.norm(normals, axis=2, keepdims=True)
     radii = rng.uniform(0.005, 0.08, (R, cap, 1))
     f = np.where(rng.random((R, cap, 1)) < 0.5, rng.random((R, cap, 1)), rng.uniform(0.7, 1.0, (R, cap, 1)))
+    f[rng.random(R) < 0.05] = 1.0  # zero total weight: the surface is skipped (step 5)
+    f[rng.random(R) < 0.01, 0] = np.nan
     sd = np.concatenate([centres, normals, radii, f], axis=2)
     sback = rng.random((R, cap)) < 0.3
-    a, b = np.zeros((R, 5), np.int64), np.zeros((R, 5), np.int64)
+    a, b = np.zeros((R, 7), np.int64), np.zeros((R, 7), np.int64)
     _select_both(address, sd, sback, nks, np.hstack([x, w]), a, b)
     np.testing.assert_array_equal(a, b)
     assert (a[:, 3] > 0).mean() > 0.05 and (a[:, 4] > 0).mean() > 0.05  # merged and covering small surfaces
     assert (a[:, 1] < nks).mean() > 0.05  # surfaces behind the accepted one
+    assert (a[:, 5] > 0).mean() > 0.02 and (a[:, 0] < 0).mean() > 0.01  # zero-weight surfaces, unsupported rays
+
+
+@needs_native
+def test_pass2_gives_the_same_bits_with_and_without_the_native_kernels():
+    """The fused query-and-fold of pass 2 (pixel_fold) on a small Cornell box: every pixel term, bit for bit."""
+    scene = get_scene("cornell_box", 24, 24)
+    tracer = Tracer(scene)
+    samples = sample_indirect(scene, tracer, np.where(indirect_mask(scene, tracer), 2, 0), seed=1)
+    disks = Disks.build(samples, scene.epsilon)
+    twin = dataclasses.replace(disks, bvh=without_native_walk(disks.bvh))
+    a, b = (reconstruct(scene, tracer, d, 32, seed=1, keep_matrices=True) for d in (disks, twin))
+    assert a.disk_hits == b.disk_hits > 0
+    for u, v in ((a.terms.indirect, b.terms.indirect), (a.terms.heuristic, b.terms.heuristic), (a.direct, b.direct)):
+        assert np.array_equal(np.asarray(u).view(np.int64), np.asarray(v).view(np.int64))

@@ -77,8 +77,9 @@ _namedtuple_replace = DiskBVH._replace
 def _replace_rebuilt(self: DiskBVH, **fields) -> DiskBVH:
     """``DiskBVH._replace``: a tree with some arrays replaced, its 4-wide tree and walk record rebuilt from them.
 
-    Only ``walk`` alone may be replaced as it is (:func:`without_native_walk`): the native walk reads its own
-    copies of the slots and pointers to ``start`` and ``count``, which must never outlive or disagree with them.
+    Only ``walk`` alone may be replaced as it is (:func:`without_native_walk`): the native kernels read their own
+    copies of the slots and pointers to ``start``, ``count`` and ``disk_index``, which must never outlive or
+    disagree with them.
     """
     if set(fields) == {"walk"}:
         return _namedtuple_replace(self, **fields)

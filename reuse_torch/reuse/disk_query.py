@@ -2,8 +2,11 @@
 
 Implements the disk query of README, Method M6, steps 1-6. Step 1, every
 disk the ray crosses, is the BVH traversal of :mod:`reuse_torch.reuse.bvh`;
-this module sorts those hits, groups them into surfaces, selects the surface
-that supports the ray and weights its disks.
+steps 2-5, which sort those hits, group them into surfaces and select the
+surface that supports the ray, are :mod:`reuse_torch.reuse.surface_select`
+(and, where it builds, the native kernel of ``native/disk_walk.c``, one call
+per ray: :func:`query_ray`); this module weights the selected disks and runs
+the query over rays.
 
 Notation (shapes in brackets): M disks with centres h [M, 3], unit normals
 n [M, 3] facing their pass-1 origin, radii R [M]; a ray has origin x [3] (already
@@ -16,9 +19,9 @@ Per ray, in order:
 2. depth z = w.(h - x); back-facing disks with z < R are dropped; the rest is
    sorted by (z, disk index) -- the index only breaks exact ties, so the
    result does not depend on the BVH layout;
-3. front-to-back grouping into surfaces by the conflict test (`_conflict`);
+3. front-to-back grouping into surfaces by the conflict test (`surface_select._conflict`);
 4. a surface that is not the last one and holds fewer than 4 disks (counting
-   the small surfaces merged into it) must cover the ray (`_covers`),
+   the small surfaces merged into it) must cover the ray (`surface_select._covers`),
    otherwise it merges into the next surface;
 5. weights (1 - f) normalised over the accepted surface, back faces included
    in the normaliser with colour 0; zero total weight moves on to the next
@@ -66,7 +69,7 @@ from numba import njit, prange
 
 from ..native import call_kernel
 from .buffers import as_f64, assemble_rows, next_pow2
-from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, hit_buffer, ray_record,
+from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, collect_hits_binary, hit_buffer, ray_record,
                   record_matches)
 from .surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS,
                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _F, _select_surface, _sorted_hits)
@@ -115,10 +118,12 @@ class DiskQueryResult(NamedTuple):
         return int((~self.supported).sum())
 
 
-#: the native kernel's constants, in the order of ``native/disk_walk.c``'s C_* (one definition, here)
+#: the native kernel's constants, in the order of ``native/disk_walk.c``'s C_* (numba freezes them into this
+#: file's cached kernels: after changing one in surface_select.py, run ``make clean-cache``)
 QUERY_CONSTANTS = (CONFLICT_EPS, _PLANE_SLACK, *HULL_SHRINK, math.pi, _TWO_PI, float(SMALL_SURFACE_LIMIT))
 #: the native kernel's per-ray results, columns of ``QueryBuffer.result``
 RESULT_KEPT, RESULT_LO, RESULT_HI, RESULT_MERGED, RESULT_SMALL_ACCEPTED, RESULT_ZERO_WEIGHT = range(6)
+RESULT_FIELDS = 6
 
 
 class QueryBuffer(NamedTuple):
@@ -146,14 +151,19 @@ class QueryBuffer(NamedTuple):
 
 @njit(cache=True)
 def query_buffer(cap):
-    """A :class:`QueryBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels)."""
-    hits = hit_buffer(cap)
+    """A :class:`QueryBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels).
+
+    One record serves both kernels: the hit buffer's ``io`` is a view of the first IO_FIELDS entries of this
+    buffer's, so a change to one (a smaller stack capacity, say) is a change to both.
+    """
+    h = hit_buffer(cap)
+    io = np.empty(IO_QUERY_FIELDS, np.int64)
+    io[:IO_FIELDS] = h.io
+    hits = HitBuffer(h.stack, h.slot, h.t, h.f, h.dist, h.z, h.back, h.ray, io[:IO_FIELDS])
     sd, sback, sid, k_z, k_pos = (np.empty((cap, 8)), np.empty(cap, np.bool_), np.empty(cap, np.int64), np.empty(cap),
                                   np.empty(cap, np.int64))
     arcs, consts = np.empty((2, SMALL_SURFACE_LIMIT - 1)), np.array(QUERY_CONSTANTS)
-    result, total = np.zeros(6, np.int64), np.zeros(1)
-    io = np.empty(IO_QUERY_FIELDS, np.int64)
-    io[:IO_FIELDS] = hits.io
+    result, total = np.zeros(RESULT_FIELDS, np.int64), np.zeros(1)
     io[IO_SD], io[IO_SBACK], io[IO_SID] = sd.ctypes.data, sback.ctypes.data, sid.ctypes.data
     io[IO_KZ], io[IO_KPOS], io[IO_ARCS] = k_z.ctypes.data, k_pos.ctypes.data, arcs.ctypes.data
     io[IO_CONST], io[IO_RESULT], io[IO_TOTAL] = consts.ctypes.data, result.ctypes.data, total.ctypes.data
@@ -170,8 +180,10 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
     ZERO_WEIGHT surfaces added. If the hits overflow the buffer, only their
     number is defined (kept = 0, lo = hi = -1). The native kernel
     ``disk_query4`` answers when it is available, else its twins
-    :func:`~.bvh.collect_hits` (the native walk or the numba walk),
-    :func:`_sorted_hits` and :func:`_select_surface`: the same bits.
+    :func:`~.bvh.collect_hits` (the native walk or the numba walk; the numba
+    walk alone when the kernel refused the ray for its stack),
+    :func:`~.surface_select._sorted_hits` and
+    :func:`~.surface_select._select_surface`: the same bits.
     """
     walk = bvh.walk
     if walk[WALK_QUERY_FN] != 0 and record_matches(bvh):
@@ -185,7 +197,9 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
             if n_hits > buf.hits.slot.shape[0]:
                 return n_hits, 0, -1, -1, 0.0
             return n_hits, res[RESULT_KEPT], res[RESULT_LO], res[RESULT_HI], buf.total[0]
-    n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf.hits)
+        n_hits = collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf.hits)  # -1: its stack would overflow
+    else:
+        n_hits = collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf.hits)
     if n_hits > buf.hits.slot.shape[0]:
         return n_hits, 0, -1, -1, 0.0
     nk = _sorted_hits(n_hits, bvh, buf)

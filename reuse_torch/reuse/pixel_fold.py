@@ -276,7 +276,8 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
         counters = np.zeros(NUM_COUNTERS, np.int64)
         for c in range(t, n_chunks, threads):
             for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
-                # the steps of _query_into, written out: a call that passes the scratch costs 10 % of the query
+                # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that passes
+                # the scratch cost 10 % of the query)
                 r = order[i]
                 ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
                 nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf, counters)

@@ -1,6 +1,6 @@
-/* Step 1 of the disk query on the 4-wide disk BVH, with AVX (README, Method M6.7 and M13).
+/* The disk query's per-ray kernels on the 4-wide disk BVH, with AVX (README, Method M6 and M13).
  *
- * The C twin of reuse_torch.reuse.bvh.collect_hits_binary: every disk slot crossed by
+ * disk_walk4 is step 1, the C twin of reuse_torch.reuse.bvh.collect_hits_binary: every disk slot crossed by
  * the ray x + t w at tmin < t < tmax with f = |q - h| / R < 1. The 4-wide tree
  * (reuse_torch.reuse.wide_bvh) tests the boxes of a node's four children in
  * one slab test and a leaf's disks four at a time. Every box and disk
@@ -11,11 +11,14 @@
  * which a ray's hits are stored differs, and query step 2 sorts them by
  * (depth, disk index).
  *
- * Records (int64 arrays built by reuse_torch.reuse.wide_bvh and bvh.hit_buffer):
+ * disk_query4 is steps 1-5 for one ray: the walk, then the C twins of the numba steps 2-5
+ * (reuse_torch.reuse.surface_select), see below; disk_select4 runs steps 3-5 alone (for tests).
+ *
+ * Records (int64 arrays built by reuse_torch.reuse.wide_bvh, bvh.hit_buffer and disk_query.query_buffer):
  *   tree[WALK_*]: see the WALK_ indices below;
  *   ray[8]:  x, w, tmin, tmax (doubles);
- *   io[IO_*]: the hit buffer's arrays and capacities.
- * Returns the number of hits (stored up to io[IO_CAP]), or -1 if the stack
+ *   io[IO_*]: the hit buffer's arrays and capacities, then (query buffer) the arrays of steps 2-5.
+ * The walk returns the number of hits (stored up to io[IO_CAP]), or -1 if the stack
  * would overflow (the caller then runs the numba walk).
  */
 #include <immintrin.h>
@@ -351,6 +354,7 @@ int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
 /* Steps 3-5 alone on the nk = *kept hits already in the query buffer's sd and sback (results as disk_query4's):
  * the selection's entry point for tests, which fill sd with arbitrary hits and compare it with its numba twin. */
 int64_t disk_select4(const int64_t *kept, const double *ray, const int64_t *io) {
+    if (*kept < 0 || *kept > io[IO_CAP]) return -2; /* more hits than the buffer holds: nothing to select from */
     int64_t *res = (int64_t *)io[IO_RESULT];
     double *total = (double *)io[IO_TOTAL];
     for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
