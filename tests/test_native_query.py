@@ -81,7 +81,8 @@ def assert_same_answers(bvh, x, w, tmin, tmax, cap=256, **kw):
 def branches_reached(answers) -> dict:
     ints, _, _, _, _, counters = answers
     return {"hits": (ints[:, 0] > 0).mean(), "unsupported": (ints[:, 2] < 0).mean(),
-            "surfaces behind": ((ints[:, 2] >= 0) & (ints[:, 3] < ints[:, 1])).mean(), "merged": (counters[:, MERGED] > 0).mean(),
+            "surfaces behind": ((ints[:, 2] >= 0) & (ints[:, 3] < ints[:, 1])).mean(),
+            "merged": (counters[:, MERGED] > 0).mean(),
             "small accepted": (counters[:, SMALL_ACCEPTED] > 0).mean(), "culled": (ints[:, 1] < ints[:, 0]).mean()}
 
 

@@ -23,8 +23,8 @@ from reuse_torch.native import call_kernel
 from reuse_torch.reuse.bvh import (STACK, DiskBVH, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh,
                                    without_native_walk)
 from reuse_torch.reuse.disk_query import query_disks
-from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_FN, WALK_NCHILD,
-                                        WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
+from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_DISK_INDEX, WALK_FN,
+                                        WALK_NCHILD, WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
 
 from .oracles import query_disks_bruteforce
 from .synthetic import cornell_like_samples, cosine_directions
@@ -252,6 +252,7 @@ def assert_record_points_into(bvh):
     n4 = int(bvh.walk[WALK_NODES])
     boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + WIDTH)
     assert bvh.walk[WALK_START] == bvh.start.ctypes.data and bvh.walk[WALK_COUNT] == bvh.count.ctypes.data
+    assert bvh.walk[WALK_DISK_INDEX] == bvh.disk_index.ctypes.data
     for field, arr in ((WALK_BOXES, boxes), (WALK_CHILD, child), (WALK_NCHILD, nchild), (WALK_SOA, soa)):
         assert bvh.walk[field] == arr.ctypes.data
 

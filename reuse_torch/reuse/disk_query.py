@@ -73,8 +73,8 @@ from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, collect_h
                   record_matches)
 from .surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS,
                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _F, _select_surface, _sorted_hits)
-from .wide_bvh import (IO_ARCS, IO_CONST, IO_FIELDS, IO_KPOS, IO_KZ, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD, IO_SID,
-                       IO_TOTAL, WALK_QUERY_FN)
+from .wide_bvh import (IO_ARCS, IO_CONST, IO_FIELDS, IO_KPOS, IO_KZ, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD,
+                       IO_SID, IO_TOTAL, WALK_QUERY_FN)
 
 HIT_CAP = 256
 OUT_CAP = 32
@@ -154,7 +154,8 @@ def query_buffer(cap):
     """A :class:`QueryBuffer` for up to ``cap`` hits (allocated once per chunk of rays, inside the kernels).
 
     One record serves both kernels: the hit buffer's ``io`` is a view of the first IO_FIELDS entries of this
-    buffer's, so a change to one (a smaller stack capacity, say) is a change to both.
+    buffer's, so a change to one (a smaller stack capacity, say) is a change to both. (numba caches this function
+    by this file's stamp: a change to :class:`~.bvh.HitBuffer` must touch this file.)
     """
     h = hit_buffer(cap)
     io = np.empty(IO_QUERY_FIELDS, np.int64)

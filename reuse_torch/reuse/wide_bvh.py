@@ -112,11 +112,11 @@ def widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, 
     """The 4-wide tree of a binary disk BVH: (wide [bytes] uint8, walk [WALK_FIELDS] int64).
 
     ``walk[WALK_FN]`` is the native walk's address and ``walk[WALK_QUERY_FN]``
-    that of the whole per-ray query (the walk, then query steps 2-5), 0 when the native kernel
-    is off or unavailable (the numba walk then runs); an empty BVH gets an
+    that of the whole per-ray query (the walk, then query steps 2-5), 0 when
+    the native kernels are off or unavailable (the numba walk then runs); an empty BVH gets an
     all-zero record. The record's pointers refer to ``wide`` and to the
-    binary tree's ``start``, ``count`` and ``disk_index``: valid while the DiskBVH holding all three lives, which is why
-    ``DiskBVH._replace`` rebuilds them and a query checks that the record points at its tree's leaves.
+    binary tree's ``start``, ``count`` and ``disk_index``: valid while the DiskBVH holding all of them lives, which
+    is why ``DiskBVH._replace`` rebuilds them and a query checks that the record points at its tree's own arrays.
     """
     walk = np.zeros(WALK_FIELDS, np.int64)
     m = radii.shape[0]
