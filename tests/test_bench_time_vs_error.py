@@ -41,3 +41,13 @@ def test_the_verdict_interpolates_on_the_log_log_curve(bench):
     assert bench.time_to_reach(pts, 0.2, "rmse") == pytest.approx(4.0)
     assert bench.time_to_reach(pts, 0.1, "rmse") == pytest.approx(16.0)  # past the last point at t^-1/2
     assert bench.time_to_reach(pts, 0.2828427, "rmse") == pytest.approx(2.0, rel=1e-5)
+
+
+def test_the_paired_verdict_needs_z_of_two_and_the_error_reached():
+    paired = load_script("bench_time_vs_error_paired")
+    mean, se, z, says = paired.verdict([0.40, 0.42, 0.41, 0.43], 0.5, True)
+    assert mean == pytest.approx(0.415) and z > 2 and says.startswith("held")
+    assert paired.verdict([0.40, 0.42, 0.41, 0.43], 0.5, False)[3] == "not resolved"  # faster, but not as accurate
+    assert paired.verdict([0.45, 0.55, 0.47, 0.52], 0.5, True)[3] == "not resolved"
+    assert paired.verdict([0.60, 0.62, 0.61, 0.63], 0.5, True)[3].startswith("missed")
+    assert paired.verdict([0.4, 0.4], 0.5, True)[2] == float("inf")  # no spread: decided by the sign alone
