@@ -1,8 +1,8 @@
 """Native kernels: small C files compiled on first use and called from numba (README, Method M13).
 
-numba does not vectorise a BVH node's box tests; the disk query's walk is
-therefore also written in C with AVX intrinsics
-(``reuse/native/disk_walk.c``). Like numba's own cache, the shared library is
+numba does not vectorise a BVH node's box tests; the disk query's walk, and
+the per-ray steps after it, are therefore also written in C with AVX
+intrinsics (``reuse/native/disk_walk.c``). Like numba's own cache, the shared library is
 built once per source, compiler and CPU, with the system C compiler, into
 ``$REUSE_TORCH_CACHE`` (default ``$XDG_CACHE_HOME/reuse_torch`` or
 ``~/.cache/reuse_torch``; a private directory in the temporary directory

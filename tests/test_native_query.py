@@ -35,7 +35,7 @@ from reuse_torch.tracer import Tracer
 
 from .synthetic import cornell_like_samples, cosine_directions
 from .test_disk_query import random_disks, random_rays
-from .test_wide_bvh import needs_native
+from .test_wide_bvh import kernel_answers, needs_native
 
 
 @njit  # not cached: numba would keep it while the library functions it calls change
@@ -133,22 +133,10 @@ def test_native_query_hands_a_stack_overflow_to_the_twins():
     ref = query_all(without_native_walk(bvh), x, w, 1e-4, np.inf)
     for a, b in zip(tiny, ref):
         np.testing.assert_array_equal(a, b)
-    answers = _native_query_answers(bvh, x, w, 1e-4, np.inf, 5)
-    assert (answers == -1).mean() > 0.5, "the native query should have refused most of these rays"
-
-
-@njit  # not cached, as above
-def _native_query_answers(bvh, x, w, tmin, tmax, stack_cap):
-    """What ``disk_query4`` itself returns for each ray (-1: it would overflow its stack)."""
     buf = query_buffer(64)
-    buf.hits.io[IO_STACK_CAP] = stack_cap  # the hit buffer's record is a view of the query buffer's
-    out = np.empty(x.shape[0], np.int64)
-    for i in range(x.shape[0]):
-        ray = buf.hits.ray
-        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = x[i, 0], x[i, 1], x[i, 2], w[i, 0], \
-            w[i, 1], w[i, 2], tmin, tmax
-        out[i] = call_kernel(bvh.walk[WALK_QUERY_FN], bvh.walk.ctypes.data, ray.ctypes.data, buf.io.ctypes.data)
-    return out
+    buf.hits.io[IO_STACK_CAP] = 5  # the hit buffer's record is a view of the query buffer's
+    answers = kernel_answers(bvh.walk[WALK_QUERY_FN], bvh.walk, buf.hits.ray, buf.io, x, w, 1e-4, np.inf)
+    assert (answers == -1).mean() > 0.5, "the native query should have refused most of these rays"
 
 
 @needs_native

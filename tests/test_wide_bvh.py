@@ -20,8 +20,8 @@ from numba import njit
 
 from reuse_torch import native
 from reuse_torch.native import call_kernel
-from reuse_torch.reuse.bvh import (STACK, DiskBVH, build_disk_bvh, collect_hits, hit_buffer, refit_disk_bvh,
-                                   without_native_walk)
+from reuse_torch.reuse.bvh import (STACK, DiskBVH, build_disk_bvh, collect_hits, hit_buffer, ray_record,
+                                   refit_disk_bvh, without_native_walk)
 from reuse_torch.reuse.disk_query import query_disks
 from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_DISK_INDEX, WALK_FN,
                                         WALK_NCHILD, WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
@@ -192,21 +192,20 @@ def test_stack_overflow_falls_back_to_the_numba_walk():
     tiny = collect_all(bvh, x, w, 1e-4, np.inf, stack_cap=5)  # room for one node's children only
     for a, b in zip(tiny, ref):
         np.testing.assert_array_equal(a, b)
-    answers = _native_answers(bvh, x, w, 1e-4, np.inf, 5)
+    hits = hit_buffer(64)
+    hits.io[IO_STACK_CAP] = 5
+    answers = kernel_answers(bvh.walk[WALK_FN], bvh.walk, hits.ray, hits.io, x, w, 1e-4, np.inf)
     assert (answers == -1).mean() > 0.5, "the native walk should have refused most of these rays"
 
 
 @njit  # not cached: numba would keep it while the library functions it calls change
-def _native_answers(bvh, x, w, tmin, tmax, stack_cap):
-    """What the native kernel itself returns for each ray (-1: it would overflow its stack)."""
-    hits = hit_buffer(64)
-    hits.io[IO_STACK_CAP] = stack_cap
+def kernel_answers(address, walk, ray, io, x, w, tmin, tmax):
+    """What the native kernel at ``address`` itself returns for each ray x + t w (-1: it would overflow its stack),
+    given the tree record ``walk``, a ray record ``ray`` [8] and a buffer record ``io``."""
     out = np.empty(x.shape[0], np.int64)
     for i in range(x.shape[0]):
-        ray = hits.ray
-        ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1], \
-            w[i, 2], tmin, tmax
-        out[i] = call_kernel(bvh.walk[WALK_FN], bvh.walk.ctypes.data, ray.ctypes.data, hits.io.ctypes.data)
+        out[i] = call_kernel(address, walk.ctypes.data, ray_record(ray, x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1],
+                                                                     w[i, 2], tmin, tmax), io.ctypes.data)
     return out
 
 

@@ -331,6 +331,14 @@ static void select_surface(const int64_t *io, const double *ray, int64_t nk, int
     res[R_LO] = -1, res[R_HI] = -1, *total_out = 0.0;
 }
 
+/* The query buffer's result [R_FIELDS] and total, zeroed (what a ray with no surface reports); returns the result */
+static int64_t *cleared_result(const int64_t *io) {
+    int64_t *res = (int64_t *)io[IO_RESULT];
+    for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
+    *(double *)io[IO_TOTAL] = 0.0;
+    return res;
+}
+
 /* Steps 1-5 of the disk query for one ray: the walk, then sorted_hits and select_surface.
  *
  * io is the query buffer's record (disk_query.query_buffer): the hit buffer's fields, then the step-2 arrays
@@ -339,10 +347,8 @@ static void select_surface(const int64_t *io, const double *ray, int64_t nk, int
  * hits (nothing else computed if it exceeds io[IO_CAP]) or -1 (the caller runs the numba twin).
  */
 int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
-    int64_t *res = (int64_t *)io[IO_RESULT];
+    int64_t *res = cleared_result(io);
     double *total = (double *)io[IO_TOTAL];
-    for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
-    *total = 0.0;
     const int64_t n = walk4(tree, ray, io);
     if (n < 0 || n > io[IO_CAP]) return n;
     const int64_t nk = sorted_hits(tree, io, n);
@@ -355,10 +361,8 @@ int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
  * the selection's entry point for tests, which fill sd with arbitrary hits and compare it with its numba twin. */
 int64_t disk_select4(const int64_t *kept, const double *ray, const int64_t *io) {
     if (*kept < 0 || *kept > io[IO_CAP]) return -2; /* more hits than the buffer holds: nothing to select from */
-    int64_t *res = (int64_t *)io[IO_RESULT];
-    double *total = (double *)io[IO_TOTAL];
-    for (int i = 0; i < R_FIELDS; i++) res[i] = 0;
+    int64_t *res = cleared_result(io);
     res[R_KEPT] = *kept;
-    select_surface(io, ray, *kept, res, total);
+    select_surface(io, ray, *kept, res, (double *)io[IO_TOTAL]);
     return res[R_LO];
 }
