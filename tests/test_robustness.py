@@ -196,6 +196,25 @@ def test_ctrl_c_of_a_parallel_run_stops_cleanly(tmp_path):
     assert not alive, alive
 
 
+def test_an_interrupted_pool_leaves_no_manager_thread(tmp_path):
+    """An interrupted LocalExecutor waits for concurrent.futures' manager thread before it returns.
+
+    Left running, that thread closes its wake-up pipe while the interpreter's exit hook writes to it (Python
+    3.11 takes no lock there): the exit of ``reuse-torch run`` then printed an OSError traceback after its
+    one-line "interrupted" message.
+    """
+    import threading
+
+    from reuse_torch.harness.executors import LocalExecutor
+
+    with pytest.raises(KeyboardInterrupt):
+        with LocalExecutor(2) as ex:
+            for _ in ex.map_unordered(time.sleep, [0.0, 30.0, 30.0, 30.0]):
+                raise KeyboardInterrupt  # as Ctrl-C does once the first task is back
+    managers = [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"]
+    assert not any(t.is_alive() for t in managers), managers
+
+
 def _alive(pid: int) -> bool:
     try:
         return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie is gone

@@ -154,6 +154,7 @@ class LocalExecutor:
             return
         # interrupted: drop queued tasks and stop the workers this pool started
         procs = list((getattr(pool, "_processes", None) or {}).values())
+        manager = getattr(pool, "_executor_manager_thread", None)
         pool.shutdown(wait=False, cancel_futures=True)
         for p in procs:
             if p.is_alive():
@@ -161,7 +162,11 @@ class LocalExecutor:
         for p in procs:
             p.join(timeout=5)
         # the manager thread now sees the workers gone and closes the pool's queues: their semaphores are
-        # released instead of reported as leaked by the resource tracker at exit
+        # released instead of reported as leaked by the resource tracker at exit. Wait for it here: left
+        # running, it closes its wake-up pipe while concurrent.futures' exit hook writes to that pipe
+        # (Python 3.11's _ThreadWakeup takes no lock), and the exit prints an OSError traceback
+        if manager is not None:
+            manager.join(timeout=30)
         pool.shutdown(wait=True)
 
     def map_unordered(self, fn: Callable, items: Iterable) -> Iterator[tuple[Any, Any]]:
