@@ -43,11 +43,20 @@ def test_the_verdict_interpolates_on_the_log_log_curve(bench):
     assert bench.time_to_reach(pts, 0.2828427, "rmse") == pytest.approx(2.0, rel=1e-5)
 
 
-def test_the_paired_verdict_needs_z_of_two_and_the_error_reached():
+def _pairs(ratios, d_err):
+    return [{"t_path": 10.0, "t_adaptive": 10.0 * q, "rmse_path": 0.05, "rmse_adaptive": 0.05 - d}
+            for q, d in zip(ratios, d_err)]
+
+
+def test_the_paired_verdict_needs_both_sub_claims():
     paired = load_script("bench_time_vs_error_paired")
-    mean, se, z, says = paired.verdict([0.40, 0.42, 0.41, 0.43], 0.5, True)
-    assert mean == pytest.approx(0.415) and z > 2 and says.startswith("held")
-    assert paired.verdict([0.40, 0.42, 0.41, 0.43], 0.5, False)[3] == "not resolved"  # faster, but not as accurate
-    assert paired.verdict([0.45, 0.55, 0.47, 0.52], 0.5, True)[3] == "not resolved"
-    assert paired.verdict([0.60, 0.62, 0.61, 0.63], 0.5, True)[3].startswith("missed")
-    assert paired.verdict([0.4, 0.4], 0.5, True)[2] == float("inf")  # no spread: decided by the sign alone
+    fast, below = [0.40, 0.42, 0.41, 0.43], [1e-3, 2e-3, 1.5e-3, 1.2e-3]
+    v = paired.verdict(_pairs(fast, below), 0.5)
+    assert v["ratio"].value == pytest.approx(0.415) and v["time"].z > 2 and v["error"].z > 2
+    assert v["verdict"] == "held"
+    # faster, but its error is not below the path tracer's
+    assert paired.verdict(_pairs(fast, [1e-3, -1e-3, 5e-4, -4e-4]), 0.5)["verdict"] == "partly held (rest not resolved)"
+    assert paired.verdict(_pairs(fast, [-x for x in below]), 0.5)["verdict"] == "partly held"
+    assert paired.verdict(_pairs([0.45, 0.55, 0.47, 0.52], below), 0.5)["verdict"] == "partly held (rest not resolved)"
+    assert paired.verdict(_pairs([0.60, 0.62, 0.61, 0.63], below), 0.5)["verdict"] == "partly held"
+    assert paired.verdict(_pairs([0.60, 0.62, 0.61, 0.63], [-x for x in below]), 0.5)["verdict"] == "not held"
