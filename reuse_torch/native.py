@@ -18,6 +18,8 @@ returns 0 after one warning and the numba twin runs: slower, never different.
 
 numba calls a kernel through :func:`call_kernel`, an intrinsic that takes the
 address as a run-time argument, so the numba functions that use it stay cacheable.
+:func:`prefetch`, the other intrinsic here, is LLVM's cache hint, for numba loops
+that read rows in an order the hardware cannot guess.
 """
 
 from __future__ import annotations
@@ -166,5 +168,25 @@ def call_kernel(typingctx, address, a, b, c):
         i64 = ir.IntType(64)
         fn = builder.inttoptr(args[0], ir.FunctionType(i64, [i64, i64, i64]).as_pointer())
         return builder.call(fn, args[1:])
+
+    return sig, codegen
+
+
+@intrinsic
+def prefetch(typingctx, address):
+    """Hint the CPU to fetch the cache line at ``address`` (int64) into every cache level; no other effect.
+
+    ``llvm.prefetch`` (read, locality 3, data). A loop that visits rows in a
+    permuted order (the disk query's coherent order, say) calls it for the row
+    a few iterations ahead, so that row's cache miss overlaps the current work.
+    """
+    sig = types.void(types.int64)
+
+    def codegen(context, builder, signature, args):
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = builder.module.declare_intrinsic("llvm.prefetch", [i8p], fnty)  # llvmlite names it for the pointer type
+        builder.call(fn, [builder.inttoptr(args[0], i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
 
     return sig, codegen

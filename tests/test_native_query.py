@@ -214,6 +214,34 @@ def test_native_query_equals_numba_twins_on_borderline_surfaces(seed):
     assert all(v > 0.005 for v in reached.values()), reached
 
 
+def _rank_max() -> int:
+    """disk_walk.c's RANK_MAX: above it, step 2 runs the insertion sort itself."""
+    source = (Path(reuse_pkg.__file__).parent / "native" / "disk_walk.c").read_text()
+    return int(source.split("enum { RANK_MAX =")[1].split("}")[0])
+
+
+@needs_native
+def test_the_native_sort_takes_each_of_its_routes_with_the_twins_order():
+    """Step 2 in C ranks distinct depths by counting and hands equal depths and long lists to the insertion sort.
+
+    Exact duplicates (same centre and normal, so the same depth on every ray)
+    tie; large disks give rays more hits than the ranks' 64-bit mask holds.
+    Every route must keep the hits in the twins' order, bit for bit.
+    """
+    h, n, r, rng = jittered_sheets(2)
+    big_h, big_n, big_r, _ = random_disks(7, m=1500, r_lo=0.15, r_hi=0.3)
+    h, n, r = np.vstack([h, big_h + 2.0]), np.vstack([n, big_n]), np.concatenate([r, big_r])
+    bvh = build_disk_bvh(h, n, r)
+    x, w = random_rays(rng, 4000)
+    x[2000:] += 2.0  # half the rays through the large disks
+    ints, _, sd, _, _, _ = assert_same_answers(bvh, x, w, 1e-4, np.inf)
+    kept = ints[:, 1]
+    same_depth = [k > 1 and len(np.unique(sd[i, :k, :6], axis=0)) < k for i, k in enumerate(kept)]
+    routes = {"ranked": ((kept > 1) & (kept <= _rank_max()) & ~np.array(same_depth)).sum(),
+              "tied": np.sum(same_depth), "long": (kept > _rank_max()).sum()}
+    assert all(v >= 5 for v in routes.values()), routes
+
+
 @njit  # not cached, as above
 def _select_both(address, sd_all, sback_all, nks, rays, out_native, out_twin):
     """Steps 3-5 on given hits: the C ``disk_select4`` and the numba ``_select_surface``: lo, hi, total bits, the

@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from ..native import prefetch
 from ..numba_math import luminance3
 from .bvh import CHUNK
 from .disk_query import HIT_CAP, query_buffer, query_ray
@@ -257,6 +258,27 @@ def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     return idx[:m][morton_order(pts[:m], bits)]
 
 
+#: rays ahead in the coherent order whose rows :func:`query_rays` prefetches
+PREFETCH_AHEAD = 8
+
+
+@njit(cache=True, inline="always")
+def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
+    """Fetch ray r's rows of the query's inputs and outputs into cache (a hint: no other effect).
+
+    In the coherent order consecutive rays lie far apart in memory, so each
+    ray's rows miss the cache; fetched a few rays ahead, those misses overlap
+    the current ray's query instead of adding to it (README, Method M13).
+    """
+    prefetch(orig.ctypes.data + r * orig.strides[0])
+    prefetch(dirs.ctypes.data + r * dirs.strides[0])
+    prefetch(band.ctypes.data + r * band.strides[0])
+    prefetch(ent_disk.ctypes.data + r * ent_disk.strides[0])
+    prefetch(ent_w.ctypes.data + r * ent_w.strides[0])
+    prefetch(ent_n.ctypes.data + r * ent_n.strides[0])
+    prefetch(ray_hits.ctypes.data + r * ray_hits.strides[0])
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1):
     """Steps 1-6 for the rays ``order`` [Q] (:func:`coherent_order`), each into its own row of the entry arrays.
@@ -278,6 +300,8 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
             for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
                 # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that passes
                 # the scratch cost 10 % of the query)
+                if i + PREFETCH_AHEAD < Q:
+                    _prefetch_rows(order[i + PREFETCH_AHEAD], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
                 r = order[i]
                 ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
                 nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf, counters)

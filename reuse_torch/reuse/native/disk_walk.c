@@ -52,7 +52,7 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
     const int64_t *child = (const int64_t *)tree[WALK_CHILD], *nchild = (const int64_t *)tree[WALK_NCHILD];
     const int64_t *start = (const int64_t *)tree[WALK_START], *count = (const int64_t *)tree[WALK_COUNT];
     const double *soa = (const double *)tree[WALK_SOA];
-    const int64_t stride = tree[WALK_STRIDE];
+    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
     const double *CX = soa + S_CX * stride, *CY = soa + S_CY * stride, *CZ = soa + S_CZ * stride;
     const double *NX = soa + S_NX * stride, *NY = soa + S_NY * stride, *NZ = soa + S_NZ * stride;
     const double *R2 = soa + S_R2 * stride, *RR = soa + S_R * stride;
@@ -104,6 +104,9 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
         }
         /* a leaf (~binary node index): bvh.collect_hits' disk test, four slots at a time */
         const int64_t leaf = ~node, s0 = start[leaf], s1 = s0 + count[leaf];
+        /* the leaf's disk indices, which step 2 reads for the hits: fetched while the leaf is tested */
+        _mm_prefetch((const char *)(disk_index + s0), _MM_HINT_T0);
+        _mm_prefetch((const char *)(disk_index + s1 - 1), _MM_HINT_T0);
         for (int64_t s = s0; s < s1; s += 4) {
             const __m256d cx = _mm256_loadu_pd(CX + s), cy = _mm256_loadu_pd(CY + s), cz = _mm256_loadu_pd(CZ + s);
             const __m256d nx = _mm256_loadu_pd(NX + s), ny = _mm256_loadu_pd(NY + s), nz = _mm256_loadu_pd(NZ + s);
@@ -167,14 +170,40 @@ enum { D_C = 0, D_N = 3, D_R = 6, D_F = 7 };
 static inline double pymin(double a, double b) { return b < a ? b : a; } /* numba's min(a, b): Python's rule */
 static inline double pymax(double a, double b) { return b > a ? b : a; }
 
-/* Step 2 (_sorted_hits): drop near back faces, insertion-sort by (z, disk index), gather from the slot table */
-static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
+/* Step 2 (_sorted_hits): drop near back faces, sort by (z, disk index), gather from the slot table.
+ *
+ * The order must be _sorted_hits' (an insertion sort by (z, disk index), stable). sorted_hits ranks the kept hits
+ * by counting instead, rank(a) = #{b : z_b < z_a}: no data-dependent branch (the insertion sort's loop exits are
+ * mispredicted about once per hit), and the loop vectorises. Where all depths are distinct numbers there is one
+ * ascending order, so the two agree; where the ranks are not a permutation (two equal depths, a NaN depth), or
+ * there are more than RANK_MAX hits, the insertion sort itself runs. */
+enum { RANK_MAX = 64 };
+_Static_assert(RANK_MAX <= 64, "the ranks placed are one 64-bit mask");
+
+/* the kept hits' rows of sd, in sorted order (k_pos: the sorted hits' walk positions) */
+static int64_t gather_hits(const int64_t *tree, const int64_t *io, int64_t nk) {
+    const int64_t stride = tree[WALK_STRIDE];
+    const double *soa = (const double *)tree[WALK_SOA];
+    const int64_t *slot = (const int64_t *)io[IO_SLOT], *k_pos = (const int64_t *)io[IO_KPOS];
+    const double *f = (const double *)io[IO_F];
+    double *sd = (double *)io[IO_SD];
+    for (int64_t k = 0; k < nk; k++) {
+        const int64_t i = k_pos[k], s = slot[i];
+        for (int a = 0; a < 6; a++) SD(k, a) = soa[a * stride + s]; /* centre, normal: rows S_CX .. S_NZ */
+        SD(k, D_R) = soa[S_R * stride + s];
+        SD(k, D_F) = f[i];
+    }
+    return nk;
+}
+
+/* _sorted_hits' own algorithm, operation for operation */
+static int64_t insertion_sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
     const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
     const double *soa = (const double *)tree[WALK_SOA];
     const int64_t *slot = (const int64_t *)io[IO_SLOT];
-    const double *f = (const double *)io[IO_F], *z = (const double *)io[IO_Z];
+    const double *z = (const double *)io[IO_Z];
     const uint8_t *back = (const uint8_t *)io[IO_BACK];
-    double *sd = (double *)io[IO_SD], *k_z = (double *)io[IO_KZ];
+    double *k_z = (double *)io[IO_KZ];
     uint8_t *sback = (uint8_t *)io[IO_SBACK];
     int64_t *sid = (int64_t *)io[IO_SID], *k_pos = (int64_t *)io[IO_KPOS];
     int64_t nk = 0;
@@ -191,13 +220,37 @@ static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
         k_z[j + 1] = z_i, sid[j + 1] = id_i, k_pos[j + 1] = i, sback[j + 1] = back[i];
         nk++;
     }
-    for (int64_t k = 0; k < nk; k++) {
-        const int64_t i = k_pos[k], s = slot[i];
-        for (int a = 0; a < 6; a++) SD(k, a) = soa[a * stride + s]; /* centre, normal: rows S_CX .. S_NZ */
-        SD(k, D_R) = soa[S_R * stride + s];
-        SD(k, D_F) = f[i];
+    return gather_hits(tree, io, nk);
+}
+
+static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
+    if (n > RANK_MAX) return insertion_sorted_hits(tree, io, n);
+    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
+    const double *soa = (const double *)tree[WALK_SOA];
+    const int64_t *slot = (const int64_t *)io[IO_SLOT];
+    const double *z = (const double *)io[IO_Z];
+    const uint8_t *back = (const uint8_t *)io[IO_BACK];
+    double *k_z = (double *)io[IO_KZ];
+    uint8_t *sback = (uint8_t *)io[IO_SBACK];
+    int64_t *sid = (int64_t *)io[IO_SID], *k_pos = (int64_t *)io[IO_KPOS];
+    double cz[RANK_MAX];
+    int64_t cpos[RANK_MAX], nk = 0;
+    for (int64_t i = 0; i < n; i++) { /* the cull, in walk order */
+        if (back[i] && z[i] < soa[S_R * stride + slot[i]]) continue;
+        cz[nk] = z[i], cpos[nk] = i;
+        nk++;
     }
-    return nk;
+    uint64_t placed = 0; /* bit r: some hit has rank r */
+    for (int64_t a = 0; a < nk; a++) {
+        int64_t r = 0;
+        for (int64_t b = 0; b < nk; b++) r += cz[b] < cz[a];
+        placed |= 1ull << r;
+        const int64_t i = cpos[a];
+        k_z[r] = cz[a], sid[r] = disk_index[slot[i]], k_pos[r] = i, sback[r] = back[i];
+    }
+    const uint64_t every_rank = nk == 64 ? ~0ull : (1ull << nk) - 1;
+    if (placed != every_rank) return insertion_sorted_hits(tree, io, n);
+    return gather_hits(tree, io, nk);
 }
 
 /* _conflict */
