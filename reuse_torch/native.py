@@ -18,8 +18,9 @@ returns 0 after one warning and the numba twin runs: slower, never different.
 
 numba calls a kernel through :func:`call_kernel`, an intrinsic that takes the
 address as a run-time argument, so the numba functions that use it stay cacheable.
-:func:`prefetch`, the other intrinsic here, is LLVM's cache hint, for numba loops
-that read rows in an order the hardware cannot guess.
+:func:`data_address` gives an array's address as ``arr.ctypes.data`` does, without
+building the ctypes view, for the per-ray calls; :func:`prefetch` is LLVM's cache
+hint, for numba loops that read rows in an order the hardware cannot guess.
 """
 
 from __future__ import annotations
@@ -168,6 +169,21 @@ def call_kernel(typingctx, address, a, b, c):
         i64 = ir.IntType(64)
         fn = builder.inttoptr(args[0], ir.FunctionType(i64, [i64, i64, i64]).as_pointer())
         return builder.call(fn, args[1:])
+
+    return sig, codegen
+
+
+@intrinsic
+def data_address(typingctx, arr):
+    """The address (int64) of the first element of the array ``arr``: ``arr.ctypes.data``, read from the array's
+    own structure."""
+    if not isinstance(arr, types.Array):
+        return None
+    sig = types.int64(arr)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.ptrtoint(ary.data, ir.IntType(64))
 
     return sig, codegen
 

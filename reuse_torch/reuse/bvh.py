@@ -22,7 +22,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from ..native import call_kernel
+from ..native import call_kernel, data_address
 from .buffers import as_f64
 from .wide_bvh import (IO_BACK, IO_CAP, IO_DIST, IO_F, IO_FIELDS, IO_SLOT, IO_STACK, IO_STACK_CAP, IO_T, IO_Z, WALK_COUNT,
                        WALK_DISK_INDEX, WALK_FN, WALK_START, widen)
@@ -424,7 +424,7 @@ def hit_buffer(cap):
     return HitBuffer(stack, slot, t, f, dist, z, back, np.empty(8), io)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     """Step 1 for one ray or segment x + t w: store up to ``len(hits.slot)`` hits, return the true number.
 
@@ -433,31 +433,33 @@ def collect_hits(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits):
     ``hits`` a :class:`HitBuffer`, which also gets each hit's depth and
     facing for query step 2 (computed here from the same h - x).
     The native 4-wide walk answers when it is available (same hits, same
-    bits, stored in another order); else :func:`collect_hits_binary`.
+    bits, stored in another order); else :func:`collect_hits_binary`. Inlined into its callers (see
+    :func:`record_matches`).
     """
     walk = bvh.walk
     if walk[WALK_FN] != 0 and record_matches(bvh):
-        n_hits = call_kernel(walk[WALK_FN], walk.ctypes.data, ray_record(hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax),
-                             hits.io.ctypes.data)
+        n_hits = call_kernel(walk[WALK_FN], data_address(walk),
+                             ray_record(hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax), data_address(hits.io))
         if n_hits >= 0:
             return n_hits
     return collect_hits_binary(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, hits)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def record_matches(bvh):
     """Does ``bvh.walk`` point at this tree's own leaves and disk indices? (Else, e.g. for a record put in by hand,
-    the numba walk runs.)"""
+    the numba walk runs.) Inlined, as its callers are: it runs for every ray, and a numba call that passes the
+    whole DiskBVH costs about 100 ns (the reference counts of its arrays), a seventh of a native query."""
     walk = bvh.walk
-    return (walk[WALK_START] == bvh.start.ctypes.data and walk[WALK_COUNT] == bvh.count.ctypes.data
-            and walk[WALK_DISK_INDEX] == bvh.disk_index.ctypes.data)
+    return (walk[WALK_START] == data_address(bvh.start) and walk[WALK_COUNT] == data_address(bvh.count)
+            and walk[WALK_DISK_INDEX] == data_address(bvh.disk_index))
 
 
 @njit(cache=True)
 def ray_record(ray, ox, oy, oz, wx, wy, wz, tmin, tmax):
     """The native kernels' ray argument: ``ray`` [8] filled with x, w, tmin, tmax; returns its address."""
     ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
-    return ray.ctypes.data
+    return data_address(ray)
 
 
 @njit(cache=True, error_model="numpy")

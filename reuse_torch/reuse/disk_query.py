@@ -67,7 +67,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from ..native import call_kernel
+from ..native import call_kernel, data_address
 from .buffers import as_f64, assemble_rows, next_pow2
 from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, collect_hits_binary, hit_buffer, ray_record,
                   record_matches)
@@ -188,8 +188,8 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
     """
     walk = bvh.walk
     if walk[WALK_QUERY_FN] != 0 and record_matches(bvh):
-        n_hits = call_kernel(walk[WALK_QUERY_FN], walk.ctypes.data,
-                             ray_record(buf.hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax), buf.io.ctypes.data)
+        n_hits = call_kernel(walk[WALK_QUERY_FN], data_address(walk),
+                             ray_record(buf.hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax), data_address(buf.io))
         if n_hits >= 0:
             res = buf.result
             counters[MERGED] += res[RESULT_MERGED]

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from ..native import prefetch
+from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from .bvh import CHUNK
 from .disk_query import HIT_CAP, query_buffer, query_ray
@@ -270,13 +270,13 @@ def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
     ray's rows miss the cache; fetched a few rays ahead, those misses overlap
     the current ray's query instead of adding to it (README, Method M13).
     """
-    prefetch(orig.ctypes.data + r * orig.strides[0])
-    prefetch(dirs.ctypes.data + r * dirs.strides[0])
-    prefetch(band.ctypes.data + r * band.strides[0])
-    prefetch(ent_disk.ctypes.data + r * ent_disk.strides[0])
-    prefetch(ent_w.ctypes.data + r * ent_w.strides[0])
-    prefetch(ent_n.ctypes.data + r * ent_n.strides[0])
-    prefetch(ray_hits.ctypes.data + r * ray_hits.strides[0])
+    prefetch(data_address(orig) + r * orig.strides[0])
+    prefetch(data_address(dirs) + r * dirs.strides[0])
+    prefetch(data_address(band) + r * band.strides[0])
+    prefetch(data_address(ent_disk) + r * ent_disk.strides[0])
+    prefetch(data_address(ent_w) + r * ent_w.strides[0])
+    prefetch(data_address(ent_n) + r * ent_n.strides[0])
+    prefetch(data_address(ray_hits) + r * ray_hits.strides[0])
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
