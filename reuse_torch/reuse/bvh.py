@@ -455,7 +455,7 @@ def record_matches(bvh):
             and walk[WALK_DISK_INDEX] == data_address(bvh.disk_index))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ray_record(ray, ox, oy, oz, wx, wy, wz, tmin, tmax):
     """The native kernels' ray argument: ``ray`` [8] filled with x, w, tmin, tmax; returns its address."""
     ray[0], ray[1], ray[2], ray[3], ray[4], ray[5], ray[6], ray[7] = ox, oy, oz, wx, wy, wz, tmin, tmax
