@@ -13,13 +13,14 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _spread3(v):
-    """The bits of v (< 2^10) spread to every third bit, for a Morton code."""
-    out = 0
-    for b in range(10):
-        out |= ((v >> b) & 1) << (3 * b)
-    return out
+    """The bits of v (< 2^10) spread to every third bit, for a Morton code (the usual shift-and-mask steps)."""
+    v &= 0x3FF
+    v = (v | (v << 16)) & 0x30000FF
+    v = (v | (v << 8)) & 0x300F00F
+    v = (v | (v << 4)) & 0x30C30C3
+    return (v | (v << 2)) & 0x9249249
 
 
 @njit(cache=True)
