@@ -20,11 +20,13 @@ both are (:func:`reuse_torch.stats.combine`). The pairs are written to a
 JSON file under ``--out`` atomically after every pair; a rerun with the same
 settings resumes after the last finished pair.
 
-    .venv/bin/python scripts/bench_time_vs_error_paired.py --n 73 --pairs 16
+    .venv/bin/python scripts/bench_time_vs_error_paired.py --n 85 --pairs 30
 
-Choose ``--n`` so that the adaptive render's RMSE is at or below the path
-tracer's (from the committed time-vs-error table, N = 73 on
-``indirect_room``). The reference is the one ``bench_time_vs_error.py``
+Choose ``--n`` so that the adaptive render's RMSE is below the path
+tracer's over the seeds, not at one seed: on ``indirect_room`` the committed
+time-vs-error table puts the crossing at N = 73 for seed 0, but over 14
+seeds N = 73 stays above the path tracer's RMSE and N = 85 is well below it
+(results/README.md). The reference is the one ``bench_time_vs_error.py``
 caches (two halves, noise subtracted).
 """
 

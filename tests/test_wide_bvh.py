@@ -280,6 +280,25 @@ def test_replacing_fields_rebuilds_the_wide_tree():
 # ----------------------------------------------------------------------------
 
 
+@njit  # not cached: numba would keep it while the intrinsics change
+def _addresses_and_prefetched_sum(a2, a1):
+    """(data_address == ctypes.data for a 2-D array, a row slice and a strided view; a sum with prefetches)."""
+    same = (native.data_address(a2) == a2.ctypes.data and native.data_address(a2[3:]) == a2[3:].ctypes.data
+            and native.data_address(a1[::2]) == a1[::2].ctypes.data)
+    s = 0.0
+    for i in range(a2.shape[0]):
+        native.prefetch(native.data_address(a2) + (i + 8) * a2.strides[0])  # past the end too: a hint never faults
+        s += a2[i, 0]
+    return same, s
+
+
+def test_data_address_is_the_array_pointer_and_prefetch_changes_nothing():
+    a2, a1 = np.random.default_rng(0).random((100, 3)), np.arange(10.0)
+    same, s = _addresses_and_prefetched_sum(a2, a1)
+    assert same
+    assert s == float(np.cumsum(a2[:, 0])[-1])  # the same additions in the same order
+
+
 @needs_native
 def test_a_compiler_command_with_arguments(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", f"{native.compiler()[0]} -w")

@@ -189,7 +189,8 @@ def _sorted_hits(n_hits, bvh, buf):
     ``buf``: the ray's :class:`~.disk_query.QueryBuffer`, whose ``hits`` hold its n_hits
     step-1 hits in ``bvh``'s slots. Insertion sort on the keys themselves: a
     ray has a few dozen hits, and this is the fastest sort at that size.
-    (``native/disk_walk.c``'s ``sorted_hits`` is its C twin.)
+    (``native/disk_walk.c``'s ``sorted_hits`` is its C twin: it ranks distinct
+    depths by counting, which gives this order, and runs this sort where depths tie.)
     """
     hits, k_z, k_pos, sd, sback, sid = buf.hits, buf.k_z, buf.k_pos, buf.sd, buf.sback, buf.sid
     hit_slot, hit_f = hits.slot, hits.f

@@ -180,77 +180,84 @@ static inline double pymax(double a, double b) { return b > a ? b : a; }
 enum { RANK_MAX = 64 };
 _Static_assert(RANK_MAX <= 64, "the ranks placed are one 64-bit mask");
 
+/* the arrays step 2 reads (the walk's hits, the slot table) and writes (the sorted hits) */
+typedef struct {
+    int64_t stride;
+    const int64_t *disk_index, *slot;
+    const double *soa, *z, *f;
+    const uint8_t *back;
+    double *k_z, *sd;
+    uint8_t *sback;
+    int64_t *sid, *k_pos;
+} Step2;
+
+static inline Step2 step2_arrays(const int64_t *tree, const int64_t *io) {
+    const Step2 a = {tree[WALK_STRIDE], (const int64_t *)tree[WALK_DISK_INDEX], (const int64_t *)io[IO_SLOT],
+                     (const double *)tree[WALK_SOA], (const double *)io[IO_Z], (const double *)io[IO_F],
+                     (const uint8_t *)io[IO_BACK], (double *)io[IO_KZ], (double *)io[IO_SD],
+                     (uint8_t *)io[IO_SBACK], (int64_t *)io[IO_SID], (int64_t *)io[IO_KPOS]};
+    return a;
+}
+
+/* is the walk's hit i dropped? (a near back face: its back is towards the ray, closer than its radius) */
+static inline int culled(const Step2 *a, int64_t i) {
+    return a->back[i] && a->z[i] < a->soa[S_R * a->stride + a->slot[i]];
+}
+
 /* the kept hits' rows of sd, in sorted order (k_pos: the sorted hits' walk positions) */
-static int64_t gather_hits(const int64_t *tree, const int64_t *io, int64_t nk) {
-    const int64_t stride = tree[WALK_STRIDE];
-    const double *soa = (const double *)tree[WALK_SOA];
-    const int64_t *slot = (const int64_t *)io[IO_SLOT], *k_pos = (const int64_t *)io[IO_KPOS];
-    const double *f = (const double *)io[IO_F];
-    double *sd = (double *)io[IO_SD];
+static int64_t gather_hits(const Step2 *a, int64_t nk) {
+    double *sd = a->sd;
     for (int64_t k = 0; k < nk; k++) {
-        const int64_t i = k_pos[k], s = slot[i];
-        for (int a = 0; a < 6; a++) SD(k, a) = soa[a * stride + s]; /* centre, normal: rows S_CX .. S_NZ */
-        SD(k, D_R) = soa[S_R * stride + s];
-        SD(k, D_F) = f[i];
+        const int64_t i = a->k_pos[k], s = a->slot[i];
+        for (int c = 0; c < 6; c++) SD(k, c) = a->soa[c * a->stride + s]; /* centre, normal: rows S_CX .. S_NZ */
+        SD(k, D_R) = a->soa[S_R * a->stride + s];
+        SD(k, D_F) = a->f[i];
     }
     return nk;
 }
 
 /* _sorted_hits' own algorithm, operation for operation */
-static int64_t insertion_sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
-    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
-    const double *soa = (const double *)tree[WALK_SOA];
-    const int64_t *slot = (const int64_t *)io[IO_SLOT];
-    const double *z = (const double *)io[IO_Z];
-    const uint8_t *back = (const uint8_t *)io[IO_BACK];
-    double *k_z = (double *)io[IO_KZ];
-    uint8_t *sback = (uint8_t *)io[IO_SBACK];
-    int64_t *sid = (int64_t *)io[IO_SID], *k_pos = (int64_t *)io[IO_KPOS];
+static int64_t insertion_sorted_hits(const Step2 *a, int64_t n) {
+    double *k_z = a->k_z;
+    int64_t *sid = a->sid, *k_pos = a->k_pos;
+    uint8_t *sback = a->sback;
     int64_t nk = 0;
     for (int64_t i = 0; i < n; i++) {
-        const int64_t s = slot[i];
-        const double z_i = z[i];
-        if (back[i] && z_i < soa[S_R * stride + s]) continue;
-        const int64_t id_i = disk_index[s];
+        if (culled(a, i)) continue;
+        const double z_i = a->z[i];
+        const int64_t id_i = a->disk_index[a->slot[i]];
         int64_t j = nk - 1;
         while (j >= 0 && (k_z[j] > z_i || (k_z[j] == z_i && sid[j] > id_i))) {
             k_z[j + 1] = k_z[j], sid[j + 1] = sid[j], k_pos[j + 1] = k_pos[j], sback[j + 1] = sback[j];
             j--;
         }
-        k_z[j + 1] = z_i, sid[j + 1] = id_i, k_pos[j + 1] = i, sback[j + 1] = back[i];
+        k_z[j + 1] = z_i, sid[j + 1] = id_i, k_pos[j + 1] = i, sback[j + 1] = a->back[i];
         nk++;
     }
-    return gather_hits(tree, io, nk);
+    return gather_hits(a, nk);
 }
 
 static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
-    if (n > RANK_MAX) return insertion_sorted_hits(tree, io, n);
-    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
-    const double *soa = (const double *)tree[WALK_SOA];
-    const int64_t *slot = (const int64_t *)io[IO_SLOT];
-    const double *z = (const double *)io[IO_Z];
-    const uint8_t *back = (const uint8_t *)io[IO_BACK];
-    double *k_z = (double *)io[IO_KZ];
-    uint8_t *sback = (uint8_t *)io[IO_SBACK];
-    int64_t *sid = (int64_t *)io[IO_SID], *k_pos = (int64_t *)io[IO_KPOS];
+    const Step2 a = step2_arrays(tree, io);
+    if (n > RANK_MAX) return insertion_sorted_hits(&a, n);
     double cz[RANK_MAX];
     int64_t cpos[RANK_MAX], nk = 0;
     for (int64_t i = 0; i < n; i++) { /* the cull, in walk order */
-        if (back[i] && z[i] < soa[S_R * stride + slot[i]]) continue;
-        cz[nk] = z[i], cpos[nk] = i;
+        if (culled(&a, i)) continue;
+        cz[nk] = a.z[i], cpos[nk] = i;
         nk++;
     }
     uint64_t placed = 0; /* bit r: some hit has rank r */
-    for (int64_t a = 0; a < nk; a++) {
+    for (int64_t h = 0; h < nk; h++) {
         int64_t r = 0;
-        for (int64_t b = 0; b < nk; b++) r += cz[b] < cz[a];
+        for (int64_t b = 0; b < nk; b++) r += cz[b] < cz[h];
         placed |= 1ull << r;
-        const int64_t i = cpos[a];
-        k_z[r] = cz[a], sid[r] = disk_index[slot[i]], k_pos[r] = i, sback[r] = back[i];
+        const int64_t i = cpos[h];
+        a.k_z[r] = cz[h], a.sid[r] = a.disk_index[a.slot[i]], a.k_pos[r] = i, a.sback[r] = a.back[i];
     }
     const uint64_t every_rank = nk == 64 ? ~0ull : (1ull << nk) - 1;
-    if (placed != every_rank) return insertion_sorted_hits(tree, io, n);
-    return gather_hits(tree, io, nk);
+    if (placed != every_rank) return insertion_sorted_hits(&a, n);
+    return gather_hits(&a, nk);
 }
 
 /* _conflict */
