@@ -173,8 +173,8 @@ static inline double pymax(double a, double b) { return b > a ? b : a; }
 /* Step 2 (_sorted_hits): drop near back faces, sort by (z, disk index), gather from the slot table.
  *
  * The order must be _sorted_hits' (an insertion sort by (z, disk index), stable). sorted_hits ranks the kept hits
- * by counting instead, rank(a) = #{b : z_b < z_a}: no data-dependent branch (the insertion sort's loop exits are
- * mispredicted about once per hit), and the loop vectorises. Where all depths are distinct numbers there is one
+ * by counting instead, rank(a) = #{b : z_b < z_a}: no data-dependent branch (where the insertion sort's inner loop
+ * stops depends on the depths), and the loop vectorises. Where all depths are distinct numbers there is one
  * ascending order, so the two agree; where the ranks are not a permutation (two equal depths, a NaN depth), or
  * there are more than RANK_MAX hits, the insertion sort itself runs. */
 enum { RANK_MAX = 64 };
