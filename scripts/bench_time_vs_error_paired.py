@@ -63,24 +63,18 @@ def verdict(pairs: list[dict], goal: float) -> dict:
             "verdict": stats.combine([stats.verdict(time.z), stats.verdict(error.z)])}
 
 
-def render_pair(scene, tracer, args, seed: int, adaptive_first: bool) -> dict:
-    """One pair at ``seed``: both renders' wall times and full-image and indirect RMSE."""
-    def path():
-        return render_path(scene, args.spp, seed=seed, tracer=tracer)
-
-    def adaptive():
-        return render_adaptive(scene, "covariance", seed=seed, m1=args.m1, mbar2=args.mbar2, n2=args.n,
-                               tracer=tracer)
-
-    if adaptive_first:
-        ad = adaptive()
-        pt = path()
-    else:
-        pt = path()
-        ad = adaptive()
+def render_pair(scene, tracer, args, ref: dict, seed: int, adaptive_first: bool) -> dict:
+    """One pair at ``seed``: both renders' wall times and full-image and indirect RMSE against ``ref``."""
+    renders = {
+        "path": lambda: render_path(scene, args.spp, seed=seed, tracer=tracer),
+        "adaptive": lambda: render_adaptive(scene, "covariance", seed=seed, m1=args.m1, mbar2=args.mbar2, n2=args.n,
+                                            tracer=tracer),
+    }
+    order = ("adaptive", "path") if adaptive_first else ("path", "adaptive")
+    done = {key: renders[key]() for key in order}
     row = {"seed": seed, "adaptive_first": adaptive_first}
-    for key, r in (("path", pt), ("adaptive", ad)):
-        e = tve.errors(r.image.numpy(), r.layers["indirect"].numpy(), args.ref)
+    for key, r in done.items():
+        e = tve.errors(r.image.numpy(), r.layers["indirect"].numpy(), ref)
         row.update({f"t_{key}": float(r.metadata["time_s"]), f"rmse_{key}": e["rmse"],
                     f"rmse_indirect_{key}": e["rmse_indirect"]})
     return row
@@ -115,9 +109,9 @@ def main(argv=None) -> int:
     tracer = Tracer(scene)
     small = get_scene(args.scene, 8, 8)  # compile before timing
     render_path(small, 1), render_adaptive(small, "covariance", m1=1, mbar2=1, n2=2)
-    args.ref = tve.reference(scene, tracer, args.ref_spp, Path(args.ref_cache))
+    ref = tve.reference(scene, tracer, args.ref_spp, Path(args.ref_cache))
     for k in range(len(pairs), args.pairs):
-        p = render_pair(scene, tracer, args, args.seed + k, adaptive_first=k % 2 == 1)
+        p = render_pair(scene, tracer, args, ref, args.seed + k, adaptive_first=k % 2 == 1)
         pairs.append(p)
         atomic_write_json(out, {"settings": settings, "pairs": pairs})
         print(f"pair {k + 1}/{args.pairs} (seed {p['seed']}): path tracer {p['t_path']:.2f} s, RMSE "

@@ -55,6 +55,16 @@ def random_rays(rng, num=2000):
     return rng.random((num, 3)), unit(rng.normal(size=(num, 3)))
 
 
+def axis_aligned(rng, num):
+    """[num, 3] directions along +-x, +-y or +-z: the slab tests' zero components."""
+    return np.eye(3)[rng.integers(0, 3, num)] * rng.choice([-1.0, 1.0], (num, 1))
+
+
+def open_or_short_bands(rng, num):
+    """[num] band ends t_max: infinite for about half the rays, 0.05-1 for the rest."""
+    return np.where(rng.random(num) < 0.5, np.inf, rng.uniform(0.05, 1.0, num))
+
+
 def row_sums(res):
     return np.add.reduceat(np.append(res.weight, 0.0), res.ray_ptr[:-1]) * (np.diff(res.ray_ptr) > 0)
 

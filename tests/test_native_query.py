@@ -34,7 +34,7 @@ from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
 from .synthetic import cornell_like_samples, cosine_directions
-from .test_disk_query import random_disks, random_rays
+from .test_disk_query import axis_aligned, open_or_short_bands, random_disks, random_rays
 from .test_wide_bvh import kernel_answers, needs_native
 
 
@@ -93,8 +93,8 @@ def test_native_query_equals_numba_twins_on_random_disks(seed):
     h, n, r, rng = random_disks(seed, m=3000, r_lo=0.01, r_hi=0.08)
     bvh = build_disk_bvh(h, n, r)
     x, w = random_rays(rng, 3000)
-    w[:200] = np.eye(3)[rng.integers(0, 3, 200)] * rng.choice([-1.0, 1.0], (200, 1))  # axis-aligned rays
-    tmax = np.where(rng.random(3000) < 0.5, np.inf, rng.uniform(0.05, 1.0, 3000))
+    w[:200] = axis_aligned(rng, 200)
+    tmax = open_or_short_bands(rng, 3000)
     answers = assert_same_answers(bvh, x, w, 1e-4, tmax)
     reached = branches_reached(answers)
     assert all(v > 0.005 for v in reached.values()), reached

@@ -28,7 +28,7 @@ from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WA
 
 from .oracles import query_disks_bruteforce
 from .synthetic import cornell_like_samples, cosine_directions
-from .test_disk_query import assert_same, random_disks, random_rays, unit
+from .test_disk_query import assert_same, axis_aligned, open_or_short_bands, random_disks, random_rays, unit
 
 
 def avx_machine() -> bool:
@@ -150,8 +150,8 @@ def test_native_walk_equals_numba_walk_on_random_disks(seed):
     x, w = random_rays(rng, 4000)
     w[np.arange(300), rng.integers(0, 3, 300)] = 0.0  # a direction component exactly zero: the slab test's 1 / w
     w[:300] = unit(w[:300])
-    w[300:400] = np.eye(3)[rng.integers(0, 3, 100)] * rng.choice([-1.0, 1.0], (100, 1))  # axis-aligned rays
-    tmax = np.where(rng.random(4000) < 0.5, np.inf, rng.uniform(0.05, 1.0, 4000))  # open and short bands
+    w[300:400] = axis_aligned(rng, 100)
+    tmax = open_or_short_bands(rng, 4000)
     tmin = rng.uniform(-0.05, 0.05, 4000)  # below 0: the box test clamps at 0, the disk test does not
     counts = assert_same_hits(bvh, x, w, tmin, tmax)
     assert counts.mean() > 2 and (counts == 0).any()
