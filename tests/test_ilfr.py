@@ -248,6 +248,29 @@ def test_recursive_filtering_counts_gather_rays_that_leave_the_scene(cornell16):
     assert abs(filt / plain - 1) < 0.03, (filt, plain)
 
 
+@pytest.mark.parametrize("query", ["scene", "disks"])
+def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16, query):
+    """Pass 2's fused trace kernel computes each reconstruction ray's depth band itself (README, Method M6.7):
+    it must equal scene_band of the ray's own scene hit, which query_in_scene computes from a separate Embree query,
+    and a row with no ray (a camera ray that saw nothing, or a black surface) gets the band of no hit."""
+    from reuse_torch import rng
+    from reuse_torch.integrators import ilfr_pass2
+    from reuse_torch.reuse.disk_query import depth_band
+
+    scene, tracer = cornell16
+    n, P = 8, scene.camera.num_pixels
+    block = ilfr_pass2._trace_block(scene, tracer, np.arange(P), n, rng.stream_key(4, rng.PASS_RECONSTRUCT),
+                                    ilfr_pass2._Clock(), query)
+    ray = np.abs(block.dirs).sum(1) > 0
+    assert 0 < ray.sum() < len(ray)  # both kinds of rows are tested
+    hit = tracer.intersect(torch.from_numpy(block.orig[ray]), torch.from_numpy(block.dirs[ray]))
+    cast, band = ilfr_pass2.scene_band(scene, hit, scene.epsilon, query)
+    assert np.array_equal(block.cast[ray], cast) and not block.cast[~ray].any()
+    assert np.array_equal(block.band[ray], band)
+    assert np.array_equal(block.band[~ray], depth_band(np.full((~ray).sum(), np.inf), scene.epsilon, mode=query))
+    assert np.isfinite(block.band[block.cast]).all() == (query == "scene")
+
+
 def test_query_modes(cornell16):
     """``query: scene`` (default) and ``disks`` (ilfr.md's faithful query) both render; a wrong name is refused."""
     from reuse_torch.errors import InputError

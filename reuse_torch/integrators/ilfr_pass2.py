@@ -39,7 +39,7 @@ from .. import rng
 from ..film import sum_samples
 from ..progress import NO_PROGRESS, Progress
 from ..reuse.bvh import build_disk_bvh
-from ..reuse.disk_query import depth_band, query_disks
+from ..reuse.disk_query import QUERY_MODES, depth_band, query_disks
 from ..reuse.disks import Disks
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..reuse.pixel_fold import fold_kernel
@@ -202,17 +202,16 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
                  query: str = "scene", steps: int = pass2_kernel.ALL_STEPS) -> _Block:
     """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light, in one fused
     kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only)."""
-    pix = np.repeat(pixels, n)
-    sample = pix * n + np.tile(np.arange(n), len(pixels))
-    R = len(pix)
-    light, orig, dirs, rho = (np.empty((R, 3)) for _ in range(4))
-    cast, t_scene = np.empty(R, bool), np.empty(R)
+    if query not in QUERY_MODES:
+        raise ValueError(f"query mode {query!r}: expected one of {QUERY_MODES}")
+    R = len(pixels) * n
+    light, orig, dirs, rho, band = (np.empty((R, k)) for k in (3, 3, 3, 3, 2))
+    cast = np.empty(R, bool)
     cam = scene.camera
     bad = pass2_kernel.trace_reconstruction_rays(
-        tracer.rtc.handle, pix, sample, np.uint64(key), np.asarray(cam.origin, np.float64), *cam.ray_constants(),
-        *_shading_tables(scene), scene.reflecting_faces(), scene.emissive_faces(), query == "scene", int(steps),
-        light, orig, dirs, rho, cast, t_scene)
-    band = depth_band(t_scene, scene.epsilon, mode=query)
+        tracer.rtc.handle, np.ascontiguousarray(pixels, np.int64), int(n), np.uint64(key),
+        np.asarray(cam.origin, np.float64), *cam.ray_constants(), *_shading_tables(scene), scene.reflecting_faces(),
+        scene.emissive_faces(), query == "scene", float(scene.epsilon), int(steps), light, orig, dirs, rho, cast, band)
     clock.tick("trace and shade")
     return _Block(orig, dirs, cast, band, rho, light, int(bad))
 

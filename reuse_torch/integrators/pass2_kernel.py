@@ -11,7 +11,8 @@ numbers computed in place:
    cosine-weighted direction, the reconstruction ray (:mod:`reuse_torch.shading`);
 3. the NEE shadow ray;
 4. the reconstruction ray's scene hit, which decides whether it is queried
-   against the disks and where its depth band lies (README, Method M6.7);
+   against the disks and where its depth band lies (README, Method M6.7;
+   :func:`~reuse_torch.reuse.disk_query.band_at`);
 5. the BSDF half of the MIS direct-light estimate: the MIS-weighted emission
    of an emitter the reconstruction ray hits (so MIS costs no extra ray).
 
@@ -35,6 +36,7 @@ from .. import rng, rtcore
 from ..camera import ray_direction
 from ..numba_math import cosine_direction
 from ..shading import CAMERA_RAY, INV_PI, MIS, emission_weight, offset_coord, sample_light
+from ..reuse.disk_query import band_at
 from .path_kernel import BLOCK, _hit_point
 
 #: the steps of the module docstring, for ``steps``
@@ -43,10 +45,10 @@ DIM_JITTER, DIM_NEE, DIM_DIRECTION = 0, 2, 8
 
 
 @numba.njit(cache=True)
-def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
+def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
                 vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
                 em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
-                reflecting, emissive, scene_query, steps, light, orig, dirs, rho, cast, t_scene):
+                reflecting, emissive, scene_query, eps, steps, light, orig, dirs, rho, cast, band):
     """Steps 1-``steps`` for rays r0 .. r1 - 1, one work item; returns how many light samples were not finite.
 
     The parallel loop's body calls this once per item: a first version that
@@ -58,13 +60,15 @@ def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_hal
         for c in range(3):
             light[r, c] = orig[r, c] = dirs[r, c] = rho[r, c] = 0.0
         cast[r] = False
-        t_scene[r] = np.inf
-        base = rng.stream_base(np.uint64(key), sample[r])
+        t_hit = np.inf  # the reconstruction ray's scene hit distance where it is cast
+        pixel = pixels[r // n]
+        base = rng.stream_base(np.uint64(key), pixel * n + r % n)
         # 1. the camera ray and its primary hit x
-        dx, dy, dz = ray_direction(pixel[r], rng.uniform_at(base, DIM_JITTER), rng.uniform_at(base, DIM_JITTER + 1),
+        dx, dy, dz = ray_direction(pixel, rng.uniform_at(base, DIM_JITTER), rng.uniform_at(base, DIM_JITTER + 1),
                                    width, height, tan_half, aspect, right, up, fwd)
         f, t, b1, b2 = rtcore.intersect1(scene, f32, w32, addr, cam_o[0], cam_o[1], cam_o[2], dx, dy, dz)
         if f < 0 or steps < 2:
+            band[r, 0], band[r, 1] = band_at(t_hit, eps, scene_query)
             continue
         # 2. shading at x: emission seen, the NEE sample, the reconstruction direction
         px, py, pz = _hit_point(vertices, f, b1, b2, 0), _hit_point(vertices, f, b1, b2, 1), _hit_point(vertices, f, b1, b2, 2)
@@ -98,13 +102,14 @@ def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_hal
                 g, tg, _, _ = rtcore.intersect1(scene, f32, w32, addr, ox, oy, oz, wx, wy, wz)
             if g >= 0 and (reflecting[g] or not scene_query):
                 cast[r] = True
-                t_scene[r] = tg
+                t_hit = tg
             # 5. the BSDF half of MIS: the weighted emission of an emitter it hits
             if g >= 0 and steps >= 5 and emissive[g]:
                 wg = emission_weight(normals[g, 0] * wx + normals[g, 1] * wy + normals[g, 2] * wz, two_sided[g],
                                      pdf_area_face[g], tg, max(cos_theta, 0.0) * INV_PI, MIS)
                 for c in range(3):
                     light[r, c] += albedo[f, c] * emission[g, c] * wg
+        band[r, 0], band[r, 1] = band_at(t_hit, eps, scene_query)
         if not (math.isfinite(light[r, 0]) and math.isfinite(light[r, 1]) and math.isfinite(light[r, 2])):
             light[r, 0] = light[r, 1] = light[r, 2] = 0.0  # a NaN/Inf sample becomes a black one
             bad += 1
@@ -112,29 +117,34 @@ def _trace_rows(r0, r1, scene, pixel, sample, key, cam_o, width, height, tan_hal
 
 
 @numba.njit(cache=True, parallel=True)
-def trace_reconstruction_rays(scene, pixel, sample, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
+def trace_reconstruction_rays(scene, pixels, n, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
                               vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
                               em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
-                              reflecting, emissive, scene_query, steps, light, orig, dirs, rho, cast, t_scene):
-    """Steps 1-``steps`` of the module docstring for R rays; returns how many direct-light samples were not finite.
+                              reflecting, emissive, scene_query, eps, steps, light, orig, dirs, rho, cast, band):
+    """Steps 1-``steps`` of the module docstring for R = B n rays; returns how many direct-light samples were not finite.
 
-    scene: the RTCScene handle; pixel, sample [R] int64 (pixel index, random
-    stream); camera constants as :meth:`reuse_torch.camera.Camera.ray_constants`
-    with the origin cam_o [3]; scene tables as
-    :func:`reuse_torch.integrators.path._shading_tables`; reflecting,
-    emissive [F] bool; ``scene_query``: only rays that hit a reflecting face
-    are cast (README, Method M6.7). Outputs (written): light [R, 3] the
-    direct-light sample (a non-finite one is zeroed and counted); the
-    reconstruction ray orig, dirs [R, 3] and its c_{p,i} = rho [R, 3] (zeros:
-    no ray); cast [R] bool: query it against the disks; t_scene [R] its scene
-    hit distance where cast, else inf.
+    scene: the RTCScene handle; pixels [B] int64: ray r = j n + i is ray i of
+    pixel pixels[j], random stream pixels[j] n + i; camera constants as
+    :meth:`reuse_torch.camera.Camera.ray_constants` with the origin cam_o [3];
+    scene tables as :func:`reuse_torch.integrators.path._shading_tables`;
+    reflecting, emissive [F] bool; ``scene_query``: the query mode "scene"
+    (only rays that hit a reflecting face are cast, and their depth bands lie
+    about that hit: README, Method M6.7); eps: the scene's epsilon. Outputs
+    (written): light [R, 3] the direct-light sample (a non-finite one is zeroed
+    and counted); the reconstruction ray orig, dirs [R, 3] and its c_{p,i} =
+    rho [R, 3] (zeros: no ray); cast [R] bool: query it against the disks;
+    band [R, 2]: the depth band of its disk hits,
+    :func:`~reuse_torch.reuse.disk_query.band_at` of its scene hit distance
+    where cast, else of inf. The indices and bands are computed here, in
+    parallel, not in numpy before and after: those serial steps took about a
+    tenth of the kernel's time on 2 threads (README, Method M13).
     """
-    R = pixel.shape[0]
+    R = pixels.shape[0] * n
     bad = 0
     for b in numba.prange((R + BLOCK - 1) // BLOCK):
-        bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixel, sample, key, cam_o, width, height,
+        bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixels, n, key, cam_o, width, height,
                            tan_half, aspect, right, up, fwd, vertices, normals, albedo, emission, two_sided,
                            pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission, em_two_sided,
-                           em_pdf_area, em_scale, reflecting, emissive, scene_query, steps, light, orig, dirs, rho,
-                           cast, t_scene)
+                           em_pdf_area, em_scale, reflecting, emissive, scene_query, eps, steps, light, orig, dirs,
+                           rho, cast, band)
     return bad

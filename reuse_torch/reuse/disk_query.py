@@ -276,15 +276,34 @@ def depth_band(t_hit: np.ndarray | None, eps: float, n: int | None = None, mode:
     distance ``t_hit`` [R] (s = :data:`BAND_SLACK`), so a ray takes the
     radiance of the surface it hits, not of disks behind that surface (where
     the surface has no disk) or of disks jutting out past a convex edge in
-    front of it.
+    front of it. Ray by ray as :func:`band_at`, which pass 2's trace kernel calls.
     """
     if mode not in QUERY_MODES:
         raise ValueError(f"query mode {mode!r}: expected one of {QUERY_MODES}")
-    if t_hit is None or mode == "disks":
-        m = n if t_hit is None else len(t_hit)
-        return np.tile(np.array([eps, np.inf]), (m, 1))
-    t = np.asarray(t_hit, np.float64)
-    return np.stack([np.maximum(eps, t * (1 - BAND_SLACK) - 10 * eps), t * (1 + BAND_SLACK) + 10 * eps], axis=1)
+    m = n if t_hit is None else len(t_hit)
+    t = np.zeros(m) if t_hit is None else np.ascontiguousarray(t_hit, np.float64)
+    band = np.empty((m, 2))
+    _bands(t, float(eps), t_hit is not None and mode == "scene", band)
+    return band
+
+
+@njit(cache=True, inline="always")
+def band_at(t, eps, scene_mode):
+    """(t_min, t_max) of :func:`depth_band` for one ray with scene hit distance t (``scene_mode``: mode "scene").
+
+    t_min = max(eps, t (1 - s) - 10 eps) as numpy's maximum takes it (a NaN stays NaN).
+    """
+    if not scene_mode:
+        return eps, np.inf
+    lo = t * (1 - BAND_SLACK) - 10 * eps
+    return (lo if (lo > eps or lo != lo) else eps), t * (1 + BAND_SLACK) + 10 * eps
+
+
+@njit(cache=True)
+def _bands(t, eps, scene_mode, band):
+    """band [R, 2] = :func:`band_at` of t [R]."""
+    for r in range(t.shape[0]):
+        band[r, 0], band[r, 1] = band_at(t[r], eps, scene_mode)
 
 
 def query_disks(bvh: DiskBVH, origins, directions, eps: float, *, hit_cap: int = HIT_CAP,

@@ -1,0 +1,113 @@
+"""How well ILFR pass 2's trace kernel uses two threads, beside two control kernels, in one run.
+
+    python scripts/bench_thread_scaling.py [--scene cornell_box] [--res 256] [--n 64] [--repeats 5]
+
+Pass 2's trace-and-shade phase (camera ray, NEE, reconstruction ray: README,
+Method M6, steps 1-3: the parallel trace kernel and the numpy steps of its
+block) keeps both cores less busy than the disk query does (README, Method
+M13). This bench tells the code's share from the machine's: the phase, over
+every pixel with N rays each, and each control runs on 1 and on 2 threads,
+alternated ``--repeats`` times, and the table gives the medians of wall time
+and CPU time (all threads), with the 2-thread / 1-thread ratios (0.5 wall and
+1.0 CPU: perfect scaling). The controls:
+
+- ``compute``: eight independent multiply-add chains per work item, no memory
+  traffic: how the cores scale when nothing is shared;
+- ``random loads``: loads at scattered places of a 128 MB array: how they
+  scale when both threads wait on memory.
+
+A 2-thread CPU time above the 1-thread one means the threads slow each other
+down (a shared cache, memory or a shared write), not that one waits for the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numba
+import numpy as np
+
+from reuse_torch import rng
+from reuse_torch.integrators import ilfr_pass2
+from reuse_torch.scene import get_scene
+from reuse_torch.tracer import Tracer
+
+
+@numba.njit(parallel=True, cache=True)
+def compute_kernel(steps: int, out: np.ndarray) -> None:
+    """out[b] = eight multiply-add chains of ``steps`` steps each, per work item b (no memory traffic)."""
+    for b in numba.prange(out.shape[0]):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 1.0 + b
+        for _ in range(steps):
+            a0, a1, a2, a3 = a0 * 0.9999999 + 1e-9, a1 * 0.9999998 + 1e-9, a2 * 0.9999997 + 1e-9, a3 * 0.9999996 + 1e-9
+            a4, a5, a6, a7 = a4 * 0.9999995 + 1e-9, a5 * 0.9999994 + 1e-9, a6 * 0.9999993 + 1e-9, a7 * 0.9999992 + 1e-9
+        out[b] = a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7
+
+
+@numba.njit(parallel=True, cache=True)
+def random_load_kernel(x: np.ndarray, out: np.ndarray) -> None:
+    """out[b] = a sum of x at scattered indices (stride 4099), an equal share of 4 len(x) loads per work item b."""
+    n = x.shape[0] // out.shape[0]
+    for b in numba.prange(out.shape[0]):
+        s = 0.0
+        for rep in range(4):
+            for i in range(b * n, (b + 1) * n):
+                s += x[(i * 4099 + rep) % x.shape[0]]
+        out[b] = s
+
+
+def timed(fn) -> tuple[float, float]:
+    """(wall s, CPU s of all threads) of fn()."""
+    t, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def kernels(scene_name: str, res: int, n: int) -> dict:
+    """{name: a function that runs the kernel once} for the trace kernel (every pixel, n rays each) and the controls."""
+    scene = get_scene(scene_name, res, res)
+    tracer = Tracer(scene)
+    key = rng.stream_key(0, rng.PASS_RECONSTRUCT)
+    blocks = np.array_split(np.arange(scene.camera.num_pixels), max(1, scene.camera.num_pixels * n >> 17))
+    x, out = np.random.default_rng(0).random(1 << 24), np.zeros(64)
+
+    def trace():
+        for pixels in blocks:
+            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock())
+
+    return {"trace and shade": trace, "compute": lambda: compute_kernel(3_000_000, out),
+            "random loads": lambda: random_load_kernel(x, out)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scene", default="cornell_box")
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--n", type=int, default=64, help="reconstruction rays per pixel")
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    runs = kernels(args.scene, args.res, args.n)
+    threads = numba.get_num_threads()
+    times: dict = {}
+    for fn in runs.values():  # compile and warm up
+        fn()
+    for _ in range(args.repeats):
+        for name, fn in runs.items():
+            for th in (1, threads):
+                numba.set_num_threads(th)
+                times.setdefault((name, th), []).append(timed(fn))
+    numba.set_num_threads(threads)
+    print(f"{args.scene} {args.res}x{args.res}, N = {args.n}; medians of {args.repeats} alternated runs")
+    print(f"| kernel | wall 1T s | wall {threads}T s | wall ratio | CPU ratio | wall ratios of the runs |")
+    print("|---|---|---|---|---|---|")
+    for name in runs:
+        one, many = np.array(times[(name, 1)]), np.array(times[(name, threads)])
+        w1, c1 = np.median(one, 0)
+        wn, cn = np.median(many, 0)
+        per_run = ", ".join(f"{r:.2f}" for r in many[:, 0] / one[:, 0])
+        print(f"| {name} | {w1:.2f} | {wn:.2f} | {wn / w1:.2f} | {cn / c1:.2f} | {per_run} |")
+
+
+if __name__ == "__main__":
+    main()
