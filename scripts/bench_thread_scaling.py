@@ -7,17 +7,21 @@ Method M6, steps 1-3: the parallel trace kernel and the numpy steps of its
 block) keeps both cores less busy than the disk query does (README, Method
 M13). This bench tells the code's share from the machine's: the phase, over
 every pixel with N rays each, and each control runs on 1 and on 2 threads,
-alternated ``--repeats`` times, and the table gives the medians of wall time
-and CPU time (all threads), with the 2-thread / 1-thread ratios (0.5 wall and
-1.0 CPU: perfect scaling). The controls:
+alternated ``--repeats`` times. The table gives the median wall times, and
+the medians over the runs of each run's 2-thread / 1-thread ratio of wall time
+and of CPU time (all threads); 0.5 wall and 1.0 CPU is perfect scaling. The
+controls:
 
 - ``compute``: eight independent multiply-add chains per work item, no memory
   traffic: how the cores scale when nothing is shared;
-- ``random loads``: loads at scattered places of a 128 MB array: how they
-  scale when both threads wait on memory.
+- ``dependent loads``: each work item follows its own chain through a random
+  cyclic permutation of 2^23 indices (64 MB), every load's address the value of
+  the last, as a tree walk's are: how the cores scale when both wait on memory.
 
-A 2-thread CPU time above the 1-thread one means the threads slow each other
-down (a shared cache, memory or a shared write), not that one waits for the other.
+A CPU ratio above 1 means more CPU time for the same work: the threads slowed
+each other down, or a thread spun while it waited (numba's OpenMP threads spin
+for a while at the end of each parallel loop, and the trace phase's serial numpy
+steps leave the second thread waiting), so it does not by itself tell the two apart.
 """
 
 from __future__ import annotations
@@ -45,16 +49,28 @@ def compute_kernel(steps: int, out: np.ndarray) -> None:
         out[b] = a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7
 
 
+@numba.njit(cache=True)
+def _chase(perm: np.ndarray, j: int, steps: int) -> int:
+    """Where the chain j -> perm[j] is after ``steps`` loads (j int64: numba types a prange index unsigned, and
+    unsigned with signed makes float64)."""
+    for _ in range(steps):
+        j = perm[j]
+    return j
+
+
 @numba.njit(parallel=True, cache=True)
-def random_load_kernel(x: np.ndarray, out: np.ndarray) -> None:
-    """out[b] = a sum of x at scattered indices (stride 4099), an equal share of 4 len(x) loads per work item b."""
-    n = x.shape[0] // out.shape[0]
+def dependent_load_kernel(perm: np.ndarray, steps: int, out: np.ndarray) -> None:
+    """out[b] = where work item b's chain j -> perm[j], started at b, is after ``steps`` loads."""
     for b in numba.prange(out.shape[0]):
-        s = 0.0
-        for rep in range(4):
-            for i in range(b * n, (b + 1) * n):
-                s += x[(i * 4099 + rep) % x.shape[0]]
-        out[b] = s
+        out[b] = _chase(perm, np.int64(b), steps)
+
+
+def cyclic_permutation(n: int, seed: int = 0) -> np.ndarray:
+    """perm [n] int64: one cycle through all n indices, in a random order (each index points at the next)."""
+    order = np.random.default_rng(seed).permutation(n)
+    perm = np.empty(n, np.int64)
+    perm[order] = np.roll(order, -1)
+    return perm
 
 
 def timed(fn) -> tuple[float, float]:
@@ -70,14 +86,14 @@ def kernels(scene_name: str, res: int, n: int) -> dict:
     tracer = Tracer(scene)
     key = rng.stream_key(0, rng.PASS_RECONSTRUCT)
     blocks = np.array_split(np.arange(scene.camera.num_pixels), max(1, scene.camera.num_pixels * n >> 17))
-    x, out = np.random.default_rng(0).random(1 << 24), np.zeros(64)
+    perm, out, ends = cyclic_permutation(1 << 23), np.zeros(64), np.zeros(64, np.int64)
 
     def trace():
         for pixels in blocks:
             ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock())
 
     return {"trace and shade": trace, "compute": lambda: compute_kernel(3_000_000, out),
-            "random loads": lambda: random_load_kernel(x, out)}
+            "dependent loads": lambda: dependent_load_kernel(perm, 60_000, ends)}
 
 
 def main() -> None:
@@ -103,10 +119,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for name in runs:
         one, many = np.array(times[(name, 1)]), np.array(times[(name, threads)])
-        w1, c1 = np.median(one, 0)
-        wn, cn = np.median(many, 0)
-        per_run = ", ".join(f"{r:.2f}" for r in many[:, 0] / one[:, 0])
-        print(f"| {name} | {w1:.2f} | {wn:.2f} | {wn / w1:.2f} | {cn / c1:.2f} | {per_run} |")
+        ratio = many / one  # [repeats, (wall, CPU)]: each run against the 1-thread run next to it
+        per_run = ", ".join(f"{r:.2f}" for r in ratio[:, 0])
+        print(f"| {name} | {np.median(one[:, 0]):.2f} | {np.median(many[:, 0]):.2f} | {np.median(ratio[:, 0]):.2f} "
+              f"| {np.median(ratio[:, 1]):.2f} | {per_run} |")
 
 
 if __name__ == "__main__":

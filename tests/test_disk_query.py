@@ -221,7 +221,8 @@ def test_depth_band_matches_bruteforce(seed):
 
 def test_depth_band_is_the_formula_of_m6_7():
     """depth_band, ray by ray through band_at (which pass 2's trace kernel calls), is README M6.7's band as numpy
-    writes it, bit for bit: NaN, infinite, zero, negative and tiny hit distances included."""
+    writes it, bit for bit (signed zeros and NaN payloads too): NaN, infinite, zero, negative and tiny hit distances
+    included, for eps > 0 (a scene's epsilon is positive)."""
     from reuse_torch.reuse.disk_query import BAND_SLACK, QUERY_MODES, depth_band
 
     def formula(t, eps, mode):
@@ -232,11 +233,11 @@ def test_depth_band_is_the_formula_of_m6_7():
     rng = np.random.default_rng(0)
     t = np.concatenate([rng.uniform(0, 10, 2000), rng.uniform(0, 1e-3, 200),
                         [0.0, -0.0, np.inf, -np.inf, np.nan, -1.0, 1e-300, 1e300]])
-    for eps in (1e-3, 5e-4, 1e-9, 0.0):
+    for eps in (1e-3, 5e-4, 1e-9, 1e-300):
         for mode in QUERY_MODES:
             got = depth_band(t, eps, mode=mode)
             assert got.shape == (len(t), 2) and got.dtype == np.float64
-            assert np.array_equal(got, formula(t, eps, mode), equal_nan=True), (eps, mode)
+            assert np.array_equal(got.view(np.int64), formula(t, eps, mode).view(np.int64)), (eps, mode)
         assert np.array_equal(depth_band(None, eps, n=3), formula(np.zeros(3), eps, "disks"))
     with pytest.raises(ValueError, match="query mode"):
         depth_band(t, 1e-3, mode="embree")

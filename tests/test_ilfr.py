@@ -269,6 +269,13 @@ def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16
     assert np.array_equal(block.band[ray], band)
     assert np.array_equal(block.band[~ray], depth_band(np.full((~ray).sum(), np.inf), scene.epsilon, mode=query))
     assert np.isfinite(block.band[block.cast]).all() == (query == "scene")
+    # any pixels in any order, repeated too: each block row is that pixel's row of the whole image's block
+    pixels = np.array([200, 5, 77, 5])
+    part = ilfr_pass2._trace_block(scene, tracer, pixels, n, rng.stream_key(4, rng.PASS_RECONSTRUCT),
+                                   ilfr_pass2._Clock(), query)
+    rows = (pixels[:, None] * n + np.arange(n)).ravel()
+    for name in ("orig", "dirs", "cast", "band", "rho", "light"):
+        assert np.array_equal(getattr(part, name), getattr(block, name)[rows]), name
 
 
 def test_query_modes(cornell16):

@@ -136,8 +136,8 @@ def trace_reconstruction_rays(scene, pixels, n, key, cam_o, width, height, tan_h
     band [R, 2]: the depth band of its disk hits,
     :func:`~reuse_torch.reuse.disk_query.band_at` of its scene hit distance
     where cast, else of inf. The indices and bands are computed here, in
-    parallel, not in numpy before and after: those serial steps took about a
-    tenth of the kernel's time on 2 threads (README, Method M13).
+    parallel, not in numpy before and after: those serial steps took about
+    12 % of the phase's wall time on 2 threads (README, Method M13).
     """
     R = pixels.shape[0] * n
     bad = 0
