@@ -128,10 +128,15 @@ def test_second_hit_distances_follow_the_aaf_definition(cornell32):
 
 @pytest.mark.slow
 def test_covariance_adaptive_beats_uniform_at_equal_samples():
-    """The paper's Fig. 3 claim at equal indirect samples (M = 4): measured in results/fig3_quick."""
+    """The paper's Fig. 3 claim at equal indirect samples (M = 4): measured in results/fig3_quick.
+
+    24 seeds: at 8 the test could not decide the claim. The effect, log(Var_u / Var_a) about 0.05-0.07, had a
+    standard error of 0.028 there (z = 1.8 at seeds 0-7; z = 3.6 over seeds 8-23, run as an independent check), so
+    z >= 2 held about half the time. At 24 seeds the expected z is about 3.5.
+    """
     scene = builtin_scene("cornell_box", 64, 64)
     tracer = Tracer(scene)
-    seeds = range(8)
+    seeds = range(24)
     u = np.stack([render_ilfr(scene, mp=4, n=256, seed=k, tracer=tracer).layers["indirect"].numpy() for k in seeds])
     a = np.stack([render_adaptive(scene, "covariance", seed=k, m1=1, n1=16, mbar2=3, n2=256, tracer=tracer)
                   .layers["indirect"].numpy() for k in seeds])
