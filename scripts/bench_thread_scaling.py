@@ -27,7 +27,6 @@ steps leave the second thread waiting), so it does not by itself tell the two ap
 from __future__ import annotations
 
 import argparse
-import time
 
 import numba
 import numpy as np
@@ -36,6 +35,8 @@ from reuse_torch import rng
 from reuse_torch.integrators import ilfr_pass2
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
+
+from bench_ilfr import Timer  # scripts/ is on sys.path
 
 
 @numba.njit(parallel=True, cache=True)
@@ -73,13 +74,6 @@ def cyclic_permutation(n: int, seed: int = 0) -> np.ndarray:
     return perm
 
 
-def timed(fn) -> tuple[float, float]:
-    """(wall s, CPU s of all threads) of fn()."""
-    t, c = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - t, time.process_time() - c
-
-
 def kernels(scene_name: str, res: int, n: int) -> dict:
     """{name: a function that runs the kernel once} for the trace kernel (every pixel, n rays each) and the controls."""
     scene = get_scene(scene_name, res, res)
@@ -112,7 +106,9 @@ def main() -> None:
         for name, fn in runs.items():
             for th in (1, threads):
                 numba.set_num_threads(th)
-                times.setdefault((name, th), []).append(timed(fn))
+                with Timer() as t:
+                    fn()
+                times.setdefault((name, th), []).append((t.wall, t.cpu))
     numba.set_num_threads(threads)
     print(f"{args.scene} {args.res}x{args.res}, N = {args.n}; medians of {args.repeats} alternated runs")
     print(f"| kernel | wall 1T s | wall {threads}T s | wall ratio | CPU ratio | wall ratios of the runs |")

@@ -39,7 +39,7 @@ from .. import rng
 from ..film import sum_samples
 from ..progress import NO_PROGRESS, Progress
 from ..reuse.bvh import build_disk_bvh
-from ..reuse.disk_query import QUERY_MODES, depth_band, query_disks
+from ..reuse.disk_query import check_query_mode, depth_band, query_disks
 from ..reuse.disks import Disks
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
 from ..reuse.pixel_fold import fold_kernel
@@ -202,8 +202,7 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
                  query: str = "scene", steps: int = pass2_kernel.ALL_STEPS) -> _Block:
     """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light, in one fused
     kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only)."""
-    if query not in QUERY_MODES:
-        raise ValueError(f"query mode {query!r}: expected one of {QUERY_MODES}")
+    check_query_mode(query)
     R = len(pixels) * n
     light, orig, dirs, rho, band = (np.empty((R, k)) for k in (3, 3, 3, 3, 2))
     cast = np.empty(R, bool)

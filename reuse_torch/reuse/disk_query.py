@@ -267,6 +267,12 @@ QUERY_MODES = ("scene", "disks")
 BAND_SLACK = 0.02
 
 
+def check_query_mode(mode: str) -> None:
+    """ValueError unless ``mode`` is one of :data:`QUERY_MODES`."""
+    if mode not in QUERY_MODES:
+        raise ValueError(f"query mode {mode!r}: expected one of {QUERY_MODES}")
+
+
 def depth_band(t_hit: np.ndarray | None, eps: float, n: int | None = None, mode: str = "scene") -> np.ndarray:
     """[R, 2] (t_min, t_max) of the disk hits a ray may use (README, Method M6.7).
 
@@ -278,8 +284,7 @@ def depth_band(t_hit: np.ndarray | None, eps: float, n: int | None = None, mode:
     the surface has no disk) or of disks jutting out past a convex edge in
     front of it. Ray by ray as :func:`band_at`, which pass 2's trace kernel calls.
     """
-    if mode not in QUERY_MODES:
-        raise ValueError(f"query mode {mode!r}: expected one of {QUERY_MODES}")
+    check_query_mode(mode)
     m = n if t_hit is None else len(t_hit)
     t = np.zeros(m) if t_hit is None else np.ascontiguousarray(t_hit, np.float64)
     band = np.empty((m, 2))
