@@ -278,6 +278,23 @@ def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16
         assert np.array_equal(getattr(part, name), getattr(block, name)[rows]), name
 
 
+def test_the_trace_kernel_is_the_same_for_any_thread_count(cornell16):
+    """The kernel deals its blocks of rays to the threads in turn: no output row may depend on how many there are
+    (1 to more work items than blocks, and a last block that is not full)."""
+    from reuse_torch import rng
+    from reuse_torch.integrators import ilfr_pass2, path_kernel
+
+    scene, tracer = cornell16
+    n, pixels = 5, np.arange(scene.camera.num_pixels - 3)
+    assert len(pixels) * n % path_kernel.BLOCK != 0
+    blocks = [ilfr_pass2._trace_block(scene, tracer, pixels, n, rng.stream_key(6, rng.PASS_RECONSTRUCT),
+                                      ilfr_pass2._Clock(), threads=t) for t in (1, 2, 3, 64)]
+    assert blocks[0].cast.any()
+    for other in blocks[1:]:
+        for name in ("orig", "dirs", "cast", "band", "rho", "light", "nonfinite"):
+            assert np.array_equal(getattr(other, name), getattr(blocks[0], name)), name
+
+
 def test_query_modes(cornell16):
     """``query: scene`` (default) and ``disks`` (ilfr.md's faithful query) both render; a wrong name is refused."""
     from reuse_torch.errors import InputError

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import torch
@@ -100,7 +101,13 @@ def test_two_seeds_z_test(cornell_small):
 def test_seed_is_bit_identical_however_the_work_is_split(cornell_small):
     scene, tracer = cornell_small
     a = render_path(scene, spp=8, seed=5, tracer=tracer)
-    b = render_path(scene, spp=8, seed=5, tracer=Tracer(scene, threads=1), rays_per_chunk=1000)
+    threads = numba.get_num_threads()
+    assert threads > 1
+    try:  # the path kernel deals its blocks of paths to numba's threads in turn
+        numba.set_num_threads(1)
+        b = render_path(scene, spp=8, seed=5, tracer=Tracer(scene, threads=1), rays_per_chunk=1000)
+    finally:
+        numba.set_num_threads(threads)
     c = render_path(scene, spp=8, seed=5, tracer=tracer, rays_per_chunk=1 << 20)
     for k in a.layers:
         assert torch.equal(a.layers[k], b.layers[k]), k

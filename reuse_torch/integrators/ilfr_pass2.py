@@ -199,9 +199,10 @@ class _Block:
 
 
 def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock,
-                 query: str = "scene", steps: int = pass2_kernel.ALL_STEPS) -> _Block:
+                 query: str = "scene", steps: int = pass2_kernel.ALL_STEPS, threads: int | None = None) -> _Block:
     """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light, in one fused
-    kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only)."""
+    kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only;
+    ``threads``: its work items, default numba's thread count, which the result does not depend on)."""
     check_query_mode(query)
     R = len(pixels) * n
     light, orig, dirs, rho, band = (np.empty((R, k)) for k in (3, 3, 3, 3, 2))
@@ -210,7 +211,8 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
     bad = pass2_kernel.trace_reconstruction_rays(
         tracer.rtc.handle, np.ascontiguousarray(pixels, np.int64), int(n), np.uint64(key),
         np.asarray(cam.origin, np.float64), *cam.ray_constants(), *_shading_tables(scene), scene.reflecting_faces(),
-        scene.emissive_faces(), query == "scene", float(scene.epsilon), int(steps), light, orig, dirs, rho, cast, band)
+        scene.emissive_faces(), query == "scene", float(scene.epsilon), int(steps), light, orig, dirs, rho, cast, band,
+        threads or numba.get_num_threads())
     clock.tick("trace and shade")
     return _Block(orig, dirs, cast, band, rho, light, int(bad))
 

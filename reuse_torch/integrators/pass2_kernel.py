@@ -120,7 +120,7 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
 def trace_reconstruction_rays(scene, pixels, n, key, cam_o, width, height, tan_half, aspect, right, up, fwd,
                               vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
                               em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
-                              reflecting, emissive, scene_query, eps, steps, light, orig, dirs, rho, cast, band):
+                              reflecting, emissive, scene_query, eps, steps, light, orig, dirs, rho, cast, band, threads):
     """Steps 1-``steps`` of the module docstring for R = B n rays; returns how many direct-light samples were not finite.
 
     scene: the RTCScene handle; pixels [B] int64: ray r = j n + i is ray i of
@@ -138,13 +138,16 @@ def trace_reconstruction_rays(scene, pixels, n, key, cam_o, width, height, tan_h
     where cast, else of inf. The indices and bands are computed here, in
     parallel, not in numpy before and after: those serial steps took about
     12 % of the phase's wall time on 2 threads (README, Method M13).
+    ``threads``: work items, numba's thread count (the result does not depend on it).
     """
     R = pixels.shape[0] * n
     bad = 0
-    for b in numba.prange((R + BLOCK - 1) // BLOCK):
-        bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixels, n, key, cam_o, width, height,
-                           tan_half, aspect, right, up, fwd, vertices, normals, albedo, emission, two_sided,
-                           pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission, em_two_sided,
-                           em_pdf_area, em_scale, reflecting, emissive, scene_query, eps, steps, light, orig, dirs,
-                           rho, cast, band)
+    n_blocks = (R + BLOCK - 1) // BLOCK
+    for t in numba.prange(threads):  # blocks dealt to the threads in turn (see path_kernel.BLOCK)
+        for b in range(t, n_blocks, threads):
+            bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixels, n, key, cam_o, width, height,
+                               tan_half, aspect, right, up, fwd, vertices, normals, albedo, emission, two_sided,
+                               pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission,
+                               em_two_sided, em_pdf_area, em_scale, reflecting, emissive, scene_query, eps, steps,
+                               light, orig, dirs, rho, cast, band)
     return bad

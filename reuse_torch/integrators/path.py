@@ -90,7 +90,7 @@ def path_radiance(
     segments = MAX_BOUNCES + 1 if max_depth < 0 else max_depth
     trace_paths(tracer.rtc.handle, _f64(origins), _f64(directions), np.uint64(key),
                 np.ascontiguousarray(sample_index.numpy(), dtype=np.int64), int(dim0), *first, first_hits is not None,
-                *_shading_tables(scene), code, int(segments), int(rr_depth), out)
+                *_shading_tables(scene), code, int(segments), int(rr_depth), out, numba.get_num_threads())
     return PathRadiance(*(torch.from_numpy(a) for a in out))
 
 

@@ -26,7 +26,10 @@ from ..shading import BSDF_ONLY, CAMERA_RAY, INV_PI, LIGHT_ONLY, emission_weight
 
 DIMS_PER_BOUNCE = 6  # NEE: 3, BSDF direction: 2, Russian roulette: 1
 MAX_BOUNCES = 1024  # safety cap for max_depth = -1 (RR ends paths long before)
-BLOCK = 64  # paths per work item of the parallel loop (load balance against per-item set-up)
+#: paths per block. The parallel loops deal the blocks to the threads in turn: numba's OpenMP layer gives each
+#: thread one contiguous range of a prange's items, so with blocks as items one thread would take a chunk's upper
+#: rows and the other its lower rows, and the cheaper half (an emitter, the background) would leave a thread idle
+BLOCK = 64
 
 
 @numba.njit(cache=True, inline="always")
@@ -108,7 +111,7 @@ def _trace_path(r, scene, f32, w32, addr, o, d, base, dim0, first_prim, first_po
 def trace_paths(scene, o, d, key, sample, dim0, first_prim, first_pos, first_t, use_first,
                 vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
                 em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
-                estimator, segments, rr_depth, out):
+                estimator, segments, rr_depth, out, threads):
     """Radiance of R paths into out [3, R, 3] float64 (emitted, direct, indirect; zeroed here).
 
     scene: the RTCScene handle (:class:`reuse_torch.rtcore.RtcScene`); o, d:
@@ -118,16 +121,19 @@ def trace_paths(scene, o, d, key, sample, dim0, first_prim, first_pos, first_t, 
     int64, -1: miss; first_pos [R, 3]; first_t [R]) instead of traced.
     Scene tables as :func:`reuse_torch.integrators.path._shading_tables`;
     normals [F, 3] unit face normals. ``segments``: the longest path in
-    segments counting the first ray; ``rr_depth``: first vertex with roulette.
+    segments counting the first ray; ``rr_depth``: first vertex with roulette;
+    ``threads``: work items, numba's thread count (the result does not depend on it).
     """
     R = o.shape[0]
-    for b in numba.prange((R + BLOCK - 1) // BLOCK):
+    n_blocks = (R + BLOCK - 1) // BLOCK
+    for t in numba.prange(threads):  # blocks dealt in turn (see BLOCK)
         f32, w32, addr = rtcore.new_rayhit()
-        for r in range(b * BLOCK, min(R, (b + 1) * BLOCK)):
-            for k in range(3):
-                for c in range(3):
-                    out[k, r, c] = 0.0
-            _trace_path(r, scene, f32, w32, addr, o, d, rng.stream_base(np.uint64(key), sample[r]), dim0,
-                        first_prim, first_pos, first_t, use_first, vertices, normals, albedo, emission, two_sided,
-                        pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission, em_two_sided,
-                        em_pdf_area, em_scale, estimator, segments, rr_depth, out)
+        for b in range(t, n_blocks, threads):
+            for r in range(b * BLOCK, min(R, (b + 1) * BLOCK)):
+                for k in range(3):
+                    for c in range(3):
+                        out[k, r, c] = 0.0
+                _trace_path(r, scene, f32, w32, addr, o, d, rng.stream_base(np.uint64(key), sample[r]), dim0,
+                            first_prim, first_pos, first_t, use_first, vertices, normals, albedo, emission,
+                            two_sided, pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission,
+                            em_two_sided, em_pdf_area, em_scale, estimator, segments, rr_depth, out)
