@@ -36,6 +36,7 @@ from .. import rng, rtcore
 from ..camera import ray_direction
 from ..numba_math import cosine_direction
 from ..shading import CAMERA_RAY, INV_PI, MIS, emission_weight, offset_coord, sample_light
+from ..work_queue import new_counter, take
 from ..reuse.disk_query import band_at
 from .path_kernel import BLOCK, _hit_point
 
@@ -142,9 +143,12 @@ def trace_reconstruction_rays(scene, pixels, n, key, cam_o, width, height, tan_h
     """
     R = pixels.shape[0] * n
     bad = 0
-    n_blocks = (R + BLOCK - 1) // BLOCK
-    for t in numba.prange(threads):  # blocks dealt to the threads in turn (see path_kernel.BLOCK)
-        for b in range(t, n_blocks, threads):
+    n_blocks, counter = (R + BLOCK - 1) // BLOCK, new_counter()
+    for t in numba.prange(threads):  # each thread takes the next block until none is left (reuse_torch.work_queue)
+        while True:
+            b = take(counter)
+            if b >= n_blocks:
+                break
             bad += _trace_rows(b * BLOCK, min(R, (b + 1) * BLOCK), scene, pixels, n, key, cam_o, width, height,
                                tan_half, aspect, right, up, fwd, vertices, normals, albedo, emission, two_sided,
                                pdf_area_face, face_scale, em_cdf, em_vertices, em_normal, em_emission,

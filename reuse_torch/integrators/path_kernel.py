@@ -23,12 +23,13 @@ import numpy as np
 from .. import rng, rtcore
 from ..numba_math import cosine_direction
 from ..shading import BSDF_ONLY, CAMERA_RAY, INV_PI, LIGHT_ONLY, emission_weight, offset_coord, roulette, sample_light
+from ..work_queue import new_counter, take
 
 DIMS_PER_BOUNCE = 6  # NEE: 3, BSDF direction: 2, Russian roulette: 1
 MAX_BOUNCES = 1024  # safety cap for max_depth = -1 (RR ends paths long before)
-#: paths per block. The parallel loops deal the blocks to the threads in turn: numba's OpenMP layer gives each
-#: thread one contiguous range of a prange's items, so with blocks as items one thread would take a chunk's upper
-#: rows and the other its lower rows, and the cheaper half (an emitter, the background) would leave a thread idle
+#: paths per block, the unit of work the threads take from a shared counter (:mod:`reuse_torch.work_queue`):
+#: as a prange's items, numba's OpenMP layer would give one thread a chunk's upper rows and the other its lower
+#: rows, and the cheaper half (an emitter, the background) would leave a thread idle
 BLOCK = 64
 
 
@@ -125,10 +126,13 @@ def trace_paths(scene, o, d, key, sample, dim0, first_prim, first_pos, first_t, 
     ``threads``: work items, numba's thread count (the result does not depend on it).
     """
     R = o.shape[0]
-    n_blocks = (R + BLOCK - 1) // BLOCK
-    for t in numba.prange(threads):  # blocks dealt in turn (see BLOCK)
+    n_blocks, counter = (R + BLOCK - 1) // BLOCK, new_counter()
+    for t in numba.prange(threads):  # each thread takes the next block until none is left (see BLOCK)
         f32, w32, addr = rtcore.new_rayhit()
-        for b in range(t, n_blocks, threads):
+        while True:
+            b = take(counter)
+            if b >= n_blocks:
+                break
             for r in range(b * BLOCK, min(R, (b + 1) * BLOCK)):
                 for k in range(3):
                     for c in range(3):

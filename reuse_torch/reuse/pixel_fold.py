@@ -40,6 +40,7 @@ from numba import njit, prange
 
 from ..native import data_address, prefetch
 from ..numba_math import luminance3
+from ..work_queue import new_counter, take
 from .bvh import CHUNK
 from .disk_query import HIT_CAP, query_buffer, query_ray
 from .surface_select import _F, NUM_COUNTERS
@@ -286,17 +287,20 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     ent_disk [R, E] int32, ent_w [R, E]: ray r's first E entries (disk, u)
     front to back; ent_n [R]: its number of entries (-1: unsupported; more
     than E: the fold queries it again); ray_hits [R]: its disk hits (step 1).
-    Consecutive chunks of ``order`` go to the threads in turn, so each works
-    on every part of the scene.
+    Each of ``threads`` work items takes the next chunk of ``order`` until
+    none is left (:mod:`reuse_torch.work_queue`).
     """
     Q, E = order.shape[0], ent_disk.shape[1]
-    n_chunks = (Q + CHUNK - 1) // CHUNK
+    n_chunks, counter = (Q + CHUNK - 1) // CHUNK, new_counter()
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
         sd, sback, sid = buf.sd, buf.sback, buf.sid
         counters = np.zeros(NUM_COUNTERS, np.int64)
-        for c in range(t, n_chunks, threads):
+        while True:
+            c = take(counter)
+            if c >= n_chunks:
+                break
             for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
                 # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that passes
                 # the scratch cost 10 % of the query)
@@ -336,9 +340,11 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
     """
     B = n_support.shape[0]
     E = ent_disk.shape[1]
-    # One work item per thread, each taking every threads-th pixel: numba's OpenMP layer hands each thread
-    # a contiguous range of items, so with contiguous pixels a cheap part of the image (background, sky)
-    # would leave one thread idle. Each item owns its scratch and a disk -> slot map [M], kept clean.
+    # One work item per thread, each taking the next pixel until none is left (reuse_torch.work_queue: as
+    # prange items, contiguous pixels would leave one thread idle behind a cheap part of the image, background
+    # or sky). Each item owns its scratch and a disk -> slot map [M], kept clean, so no pixel's terms depend
+    # on which thread folded it.
+    counter = new_counter()
     for t in prange(threads):
         slot_of = np.full(psi.shape[0], -1, np.int32)
         cap = HIT_CAP
@@ -346,7 +352,10 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
         counters = np.zeros(NUM_COUNTERS, np.int64)
         disk, ray, w = np.empty(32 * n, np.int64), np.empty(32 * n, np.int64), np.empty(32 * n)
         fold = _fold_scratch(slot_of, 32 * n)
-        for j in range(t, B, threads):
+        while True:
+            j = take(counter)
+            if j >= B:
+                break
             ns, n_e, unsup, hits_j = 0, 0, 0, 0
             for r in range(j * n, (j + 1) * n):
                 if not cast[r]:
