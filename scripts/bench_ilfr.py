@@ -257,7 +257,7 @@ def main() -> None:
     ap.add_argument("--mp", type=int, default=4)
     ap.add_argument("--memory", action="store_true", help="peak memory of a 512x512 render (subprocess)")
     ap.add_argument("--memory-n", type=int, default=512, help="N of the memory render (pass 2 runs in blocks "
-                                                               "of 128 k rays, so its memory barely depends on N)")
+                                                               "of 512 k rays, so its memory barely depends on N)")
     ap.add_argument("--scaling", action="store_true", help="pass-2 time against P x N")
     ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None)

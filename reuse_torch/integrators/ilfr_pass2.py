@@ -159,6 +159,10 @@ def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndar
 
 #: the parts of a reconstruction timed in :attr:`Reconstruction.timings` (seconds), in pipeline order
 TIMED_PARTS = ("trace and shade", "disk query + fold", "bookkeeping")
+#: rays per block (README, Method M13, "block size"): 2^19 rather than 2^17 made a 256x256, N = 256 render
+#: x0.86 as long (paired), since a block's coherent order then packs rays closer together and there are 4x
+#: fewer parallel kernels to start; 2^20 gained nothing more. About 560 B per ray in flight: ~300 MB
+RAYS_PER_BLOCK = 1 << 19
 
 
 @dataclass
@@ -249,7 +253,7 @@ def reconstruct(
     keep_matrices: bool = False,
     tag: int = rng.PASS_RECONSTRUCT,
     progress: Progress = NO_PROGRESS,
-    rays_per_chunk: int = 1 << 17,
+    rays_per_chunk: int = RAYS_PER_BLOCK,
     query: str = "scene",
 ) -> Reconstruction:
     """Pass 2: ``n`` reconstruction rays per pixel, folded into per-pixel terms (README, Method M6, pass 2).
