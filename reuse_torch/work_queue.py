@@ -2,9 +2,9 @@
 
 Numba's OpenMP layer splits a ``prange`` statically: each thread gets one
 contiguous range of the items, fixed before the loop starts (and
-``numba.set_parallel_chunksize`` does not change that with this layer). On
-this machine the two threads also run at unequal speeds for stretches, so
-even an even split leaves one waiting. The per-ray kernels therefore run
+``numba.set_parallel_chunksize`` does not change that with this layer). On a
+shared machine the threads also run at unequal speeds for stretches, so even
+an even split leaves one waiting. The per-ray kernels therefore run
 one ``prange`` item per thread, and each thread takes the next block of
 work from a counter with an atomic fetch-and-add until none is left
 (dynamic scheduling, OpenMP's ``schedule(dynamic)``):

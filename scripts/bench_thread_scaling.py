@@ -79,7 +79,8 @@ def kernels(scene_name: str, res: int, n: int) -> dict:
     scene = get_scene(scene_name, res, res)
     tracer = Tracer(scene)
     key = rng.stream_key(0, rng.PASS_RECONSTRUCT)
-    blocks = np.array_split(np.arange(scene.camera.num_pixels), max(1, scene.camera.num_pixels * n >> 17))
+    P = scene.camera.num_pixels
+    blocks = np.array_split(np.arange(P), max(1, P * n // ilfr_pass2.RAYS_PER_BLOCK))  # pass 2's block size
     perm, out, ends = cyclic_permutation(1 << 23), np.zeros(64), np.zeros(64, np.int64)
 
     def trace():

@@ -279,7 +279,7 @@ def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16
 
 
 def test_the_trace_kernel_is_the_same_for_any_thread_count(cornell16):
-    """The kernel deals its blocks of rays to the threads in turn: no output row may depend on how many there are
+    """The kernel's threads take its blocks of rays from a shared counter: no output row may depend on how many
     (1 to more work items than blocks, and a last block that is not full)."""
     from reuse_torch import rng
     from reuse_torch.integrators import ilfr_pass2, path_kernel

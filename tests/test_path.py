@@ -103,7 +103,7 @@ def test_seed_is_bit_identical_however_the_work_is_split(cornell_small):
     a = render_path(scene, spp=8, seed=5, tracer=tracer)
     threads = numba.get_num_threads()
     assert threads > 1
-    try:  # the path kernel deals its blocks of paths to numba's threads in turn
+    try:  # the path kernel's threads take its blocks of paths from a shared counter
         numba.set_num_threads(1)
         b = render_path(scene, spp=8, seed=5, tracer=Tracer(scene, threads=1), rays_per_chunk=1000)
     finally:

@@ -36,8 +36,8 @@ from .. import rng, rtcore
 from ..camera import ray_direction
 from ..numba_math import cosine_direction
 from ..shading import CAMERA_RAY, INV_PI, MIS, emission_weight, offset_coord, sample_light
-from ..work_queue import new_counter, take
 from ..reuse.disk_query import band_at
+from ..work_queue import new_counter, take
 from .path_kernel import BLOCK, _hit_point
 
 #: the steps of the module docstring, for ``steps``
@@ -50,9 +50,9 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
                 vertices, normals, albedo, emission, two_sided, pdf_area_face, face_scale,
                 em_cdf, em_vertices, em_normal, em_emission, em_two_sided, em_pdf_area, em_scale,
                 reflecting, emissive, scene_query, eps, steps, light, orig, dirs, rho, cast, band):
-    """Steps 1-``steps`` for rays r0 .. r1 - 1, one work item; returns how many light samples were not finite.
+    """Steps 1-``steps`` for rays r0 .. r1 - 1, one block; returns how many light samples were not finite.
 
-    The parallel loop's body calls this once per item: a first version that
+    The parallel loop's body calls this once per block: a first version that
     called a per-ray function from the body took 3x as long for step 1.
     """
     f32, w32, addr = rtcore.new_rayhit()
