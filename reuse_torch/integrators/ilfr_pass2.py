@@ -42,7 +42,7 @@ from ..reuse.bvh import build_disk_bvh
 from ..reuse.disk_query import check_query_mode, depth_band, query_disks
 from ..reuse.disks import Disks
 from ..reuse.matrices import PixelTerms, ReuseMatrices, aggregate_pixels
-from ..reuse.pixel_fold import fold_kernel
+from ..reuse.pixel_fold import RAY_ENTRIES, fold_kernel
 from ..reuse.samples import IndirectSamples
 from ..scene.scene import Scene
 from ..tracer import Tracer
@@ -202,15 +202,44 @@ class _Block:
     nonfinite: int
 
 
+class _Workspace:
+    """The arrays of one block, allocated once per reconstruction and shared by all its blocks (README, Method M13,
+    "block buffers").
+
+    A block of 2^19 rays holds about 300 MB: the trace kernel's outputs
+    (light, orig, dirs, rho [R, 3], band [R, 2], cast [R]) and the query's
+    rows (ent_disk [R, E] int32, ent_w [R, E], ent_n, ray_hits [R] int64,
+    :func:`~reuse_torch.reuse.pixel_fold.fold_kernel`). Allocated afresh per
+    block, that memory came back from the system each time as new pages for
+    the kernel to fault in and zero; :meth:`rows` hands out views of the first
+    R rows instead. Every kernel writes a row before it reads it, so the reuse
+    changes no value.
+    """
+
+    def __init__(self, rays: int):
+        self.rays = rays
+        self.trace = tuple(np.empty((rays, k)) for k in (3, 3, 3, 3, 2)) + (np.empty(rays, bool),)
+        self.query = (np.empty((rays, RAY_ENTRIES), np.int32), np.empty((rays, RAY_ENTRIES)),
+                      np.empty(rays, np.int64), np.empty(rays, np.int64))
+
+    def rows(self, R: int, part: str) -> tuple:
+        """Views of the first R rows of ``part``'s arrays ("trace": light, orig, dirs, rho, band, cast; "query":
+        ent_disk, ent_w, ent_n, ray_hits)."""
+        if R > self.rays:
+            raise ValueError(f"a block of {R} rays does not fit a workspace of {self.rays}")
+        return tuple(a[:R] for a in getattr(self, part))
+
+
 def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock,
-                 query: str = "scene", steps: int = pass2_kernel.ALL_STEPS, threads: int | None = None) -> _Block:
+                 query: str = "scene", steps: int = pass2_kernel.ALL_STEPS, threads: int | None = None,
+                 workspace: _Workspace | None = None) -> _Block:
     """Steps 1-3 of the module docstring for ``pixels`` [B]: the block's rays and direct light, in one fused
     kernel (:func:`~reuse_torch.integrators.pass2_kernel.trace_reconstruction_rays`; ``steps``: profiling only;
-    ``threads``: its work items, default numba's thread count, which the result does not depend on)."""
+    ``threads``: its work items, default numba's thread count, which the result does not depend on), written
+    into ``workspace``'s arrays (default: new ones)."""
     check_query_mode(query)
     R = len(pixels) * n
-    light, orig, dirs, rho, band = (np.empty((R, k)) for k in (3, 3, 3, 3, 2))
-    cast = np.empty(R, bool)
+    light, orig, dirs, rho, band, cast = (workspace or _Workspace(R)).rows(R, "trace")
     cam = scene.camera
     bad = pass2_kernel.trace_reconstruction_rays(
         tracer.rtc.handle, np.ascontiguousarray(pixels, np.int64), int(n), np.uint64(key),
@@ -221,8 +250,10 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
     return _Block(orig, dirs, cast, band, rho, light, int(bad))
 
 
-def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallback, keep_matrices: bool):
-    """Step 4: (terms, n_support [B], unsupported rays per pixel [B], disk hits, matrices or None) of one block."""
+def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallback, keep_matrices: bool,
+                workspace: _Workspace | None = None):
+    """Step 4: (terms, n_support [B], unsupported rays per pixel [B], disk hits, matrices or None) of one block
+    (the query's rows in ``workspace``, default new ones)."""
     M = disks.samples.num_samples
     B = len(block.cast) // n
     if keep_matrices:
@@ -238,7 +269,8 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
     fold_kernel(bvh, block.orig, block.dirs, block.cast, block.band, block.rho, n, M > 0,
                 np.ascontiguousarray(psi, np.float64), np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64),
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
-                terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits, numba.get_num_threads())
+                terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits,
+                *(workspace or _Workspace(len(block.cast))).rows(len(block.cast), "query"), numba.get_num_threads())
     return terms, n_support, n_unsup, int(n_hits.sum()), None
 
 
@@ -282,11 +314,12 @@ def reconstruct(
     unsupported = hits_total = nonfinite = 0
     fallback_rows = _FallbackRows(disks.samples)
     step = max(1, rays_per_chunk // max(n, 1))
+    workspace = _Workspace(min(step, P) * n)
     for p0 in range(0, P, step):
         p1 = min(P, p0 + step)
-        block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock, query)
+        block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock, query, workspace=workspace)
         t_b, ns_b, unsup_b, hits_b, mats = _fold_block(disks, block, n, scene.epsilon, psi, psi_var,
-                                                       fallback_rows.rows(p0, p1), keep_matrices)
+                                                       fallback_rows.rows(p0, p1), keep_matrices, workspace)
         clock.tick("disk query + fold")
         direct[p0:p1] = sum_samples(torch.from_numpy(block.light.reshape(p1 - p0, n, 3))).numpy() / n
         terms.assign(slice(p0, p1), t_b)

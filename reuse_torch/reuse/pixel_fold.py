@@ -397,7 +397,8 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
 
 
 def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
-                indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads=1):
+                indirect, heuristic, V, C, n_support, n_unsupported, n_hits, ent_disk, ent_w, ent_n, ray_hits,
+                threads=1):
     """Query and fold the rays of B pixels (ray i of block pixel j is row j * n + i) into their terms.
 
     orig, dirs [B n, 3] float64: reconstruction rays (offset origins, unit
@@ -408,14 +409,15 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
     rows (ptr [B + 1], sample index, rho_o [., 3], pass-1 ray count [B]).
     Outputs per block pixel: indirect [B, 3], heuristic [B], V, C [B, 3] (or
     [0, 3] without s2), n_support [B], unsupported rays and disk hits [B].
-    threads: parallel work items (the numba thread count); the result does not depend on it.
+    Scratch (overwritten): ent_disk [B n, E] int32, ent_w [B n, E], ent_n, ray_hits [B n] int64, the rows
+    :func:`query_rays` hands to :func:`fold_pixels` (E = :data:`RAY_ENTRIES`; the caller keeps them from block to
+    block). threads: parallel work items (the numba thread count); the result does not depend on it.
 
     Two parallel passes: the query of every cast ray in :func:`coherent_order`
     (:func:`query_rays`), then the fold pixel by pixel (:func:`fold_pixels`).
     """
-    R = orig.shape[0]
-    ent_n, ray_hits = np.zeros(R, np.int64), np.zeros(R, np.int64)
-    ent_disk, ent_w = np.empty((R, RAY_ENTRIES), np.int32), np.empty((R, RAY_ENTRIES))
+    ent_n[:] = 0
+    ray_hits[:] = 0
     if has_disks:
         query_rays(bvh, orig, dirs, band, coherent_order(orig, dirs, band, cast, ORDER_BITS), ent_disk, ent_w, ent_n, ray_hits,
                    threads)
