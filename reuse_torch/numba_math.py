@@ -64,6 +64,57 @@ def fma(typingctx, a, b, c):
     return sig, codegen
 
 
+@numba.extending.intrinsic
+def float_bits(typingctx, x):
+    """The IEEE 754 bits of the float64 x as a uint64 (a bit cast, no conversion)."""
+    if not isinstance(x, numba.types.Float) or x.bitwidth != 64:
+        return None
+    sig = numba.types.uint64(numba.types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(numba.types.uint64))
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
+def bits_float(typingctx, u):
+    """The float64 whose IEEE 754 bits are the uint64 u (the inverse of :func:`float_bits`)."""
+    if not isinstance(u, numba.types.Integer) or u.bitwidth != 64:
+        return None
+    sig = numba.types.float64(numba.types.uint64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(numba.types.float64))
+
+    return sig, codegen
+
+
+#: the exponent field of a float64, and 2^-23: 2^(E - 1023) 2^-23 = 2^(e - 24) for e = E - 1022
+_EXPONENT_MASK = 0x7FF0000000000000
+_TWO_POW_M23 = 2.0**-23
+
+
+@numba.njit(cache=True, inline="always")
+def float32_ulp(a: float) -> float:
+    """2^(e - 24) where a = m 2^e, 0.5 <= m < 1: ``math.ldexp(1.0, math.frexp(a)[1] - 24)``, bit for bit.
+
+    That is one ULP of a float32 number with a's exponent. For a normal a
+    (exponent field E, 0 < E < 2047) e = E - 1022, so the result is the power
+    of two that a's own exponent field encodes, 2^(E - 1023), times 2^-23: an
+    exact product, since 2^(E - 1046) >= 2^-1045 is representable. A mask and
+    a multiply, where the two libm calls took about 14 ns per coordinate
+    (README, Method M13); zero, subnormal, infinite and NaN a still take
+    them (tests/test_numba_math.py checks both branches against them).
+    """
+    bits = float_bits(a)
+    exponent = (bits >> numba.uint64(52)) & numba.uint64(0x7FF)
+    if exponent != numba.uint64(0) and exponent != numba.uint64(0x7FF):
+        return bits_float(bits & numba.uint64(_EXPONENT_MASK)) * _TWO_POW_M23
+    _, e = math.frexp(a)
+    return math.ldexp(1.0, e - 24)
+
+
 @numba.njit(cache=True)
 def norm3(x: float, y: float, z: float) -> float:
     """|(x, y, z)| summed as torch's CPU ``linalg.norm`` sums a row of 3: sqrt(fma(z, z, fma(y, y, x x))).

@@ -28,7 +28,7 @@ import math
 import numba
 import numpy as np
 
-from .numba_math import cosine_direction
+from .numba_math import cosine_direction, float32_ulp
 
 INT_SCALE = 256.0
 ORIGIN = 1.0 / 32.0
@@ -54,8 +54,7 @@ def offset_coord(p: float, n: float, scale: float) -> float:
     a = abs(p)
     if a < ORIGIN * scale:
         return p + FLOAT_SCALE * scale * n
-    _, e = math.frexp(a)  # a = m 2^e, 0.5 <= m < 1: float32 ULP = 2^(e - 24)
-    return p + n * INT_SCALE * math.ldexp(1.0, e - 24)
+    return p + n * INT_SCALE * float32_ulp(a)  # a = m 2^e, 0.5 <= m < 1: float32 ULP = 2^(e - 24)
 
 
 @numba.njit(cache=True, parallel=True)
