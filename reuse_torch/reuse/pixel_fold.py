@@ -24,7 +24,7 @@ reconstruction rays each:
    Method M6, step 6).
 
 The pixel matrices are never materialised, and the rows of step 1 hold at
-most 32 entries per ray of one block (a ray with more is queried again in
+most :data:`RAY_ENTRIES` entries per ray of one block (a ray with more is queried again in
 step 2), so memory stays at the size of one block's rays. The additions
 happen in the same order as query_disks -> aggregate_pixels -> pixel_terms,
 so the terms are equal to the unfused route's bit for bit, whatever the ray
@@ -228,8 +228,11 @@ def _fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, scratch, indirect, h
                  ns, scratch, indirect, heuristic, V, C)
 
 
-#: entries a ray keeps between the query and the fold; a ray with more is queried again by the fold
-RAY_ENTRIES = 32
+#: entries a ray keeps between the query and the fold; a ray with more is queried again by the fold. At
+#: 256x256, M_p = 4 a queried ray has 10.5-10.9 entries; 1.2 % have more than 16, 0.01 % more than 20, none
+#: more than 24. Rows of 24 rather than 32 made the fold x0.88-0.91 (less memory to stream) and rows of 16
+#: x1.02-1.08 (re-queries) on a captured block of 2^19 rays (README, Method M13, "block buffers")
+RAY_ENTRIES = 24
 #: bits per axis of the coherence key: 2^(3 ORDER_BITS) cells over the block's box of scene hits
 ORDER_BITS = 5
 
