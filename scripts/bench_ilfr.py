@@ -107,10 +107,11 @@ def trace_step_costs(scene, tracer, n: int, rays: int = 1 << 18, reps: int = 3) 
     key = rng.stream_key(1, rng.PASS_RECONSTRUCT)
     best = np.full(pass2_kernel.ALL_STEPS + 1, np.inf)
     best[0] = 0.0
+    workspace = ilfr_pass2._Workspace(len(pixels) * n)  # as in reconstruct: no fresh pages in the timed runs
     for _ in range(reps):
         for k in range(1, pass2_kernel.ALL_STEPS + 1):
             c0 = time.process_time()
-            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock(), steps=k)
+            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock(), steps=k, workspace=workspace)
             best[k] = min(best[k], time.process_time() - c0)
     ns = np.diff(best) * 1e9 / (len(pixels) * n)
     return dict(zip(TRACE_STEPS, ns.tolist()))

@@ -295,6 +295,43 @@ def test_the_trace_kernel_is_the_same_for_any_thread_count(cornell16):
             assert np.array_equal(getattr(other, name), getattr(blocks[0], name)), name
 
 
+def test_a_reused_workspace_changes_no_value(cornell16):
+    """reconstruct writes every block into one workspace's buffers (README, Method M13, "block buffers"): blocks
+    traced and folded in buffers full of another block's values, or of NaN, and a last block that fills only part of
+    them, must give what fresh buffers give."""
+    from reuse_torch import rng
+    from reuse_torch.integrators import ilfr_pass2
+
+    scene, tracer = cornell16
+    n, P = 8, scene.camera.num_pixels
+    samples = ilfr.sample_indirect(scene, tracer, np.full(P, 2), 3)
+    disks = Disks.build(samples, scene.epsilon)
+    key = rng.stream_key(2, rng.PASS_RECONSTRUCT)
+    rows = ilfr_pass2._FallbackRows(samples)
+
+    def block_terms(p0, p1, workspace=None):
+        block = ilfr_pass2._trace_block(scene, tracer, np.arange(p0, p1), n, key, ilfr_pass2._Clock(),
+                                        workspace=workspace)
+        terms, n_support, unsup, hits, _ = ilfr_pass2._fold_block(disks, block, n, scene.epsilon, samples.psi, None,
+                                                                  rows.rows(p0, p1), False, workspace)
+        # copies: a block's arrays are views of the workspace, which the next block overwrites
+        return tuple(np.copy(a) for a in (block.light, block.orig, block.rho, terms.indirect, terms.heuristic,
+                                          n_support, unsup, hits))
+
+    fresh = [block_terms(0, P // 2), block_terms(P // 2, P - 7)]
+    workspace = ilfr_pass2._Workspace(P // 2 * n)
+    block_terms(0, P // 2, workspace)  # fill every buffer, then poison them
+    for part in ("trace", "query"):
+        for a in workspace.rows(P // 2 * n, part):
+            a[...] = np.nan if a.dtype.kind == "f" else -7
+    reused = [block_terms(0, P // 2, workspace), block_terms(P // 2, P - 7, workspace)]
+    for want, got in zip(fresh, reused):
+        for a, b in zip(want, got):
+            assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="does not fit"):
+        workspace.rows(P // 2 * n + 1, "trace")
+
+
 def test_query_modes(cornell16):
     """``query: scene`` (default) and ``disks`` (ilfr.md's faithful query) both render; a wrong name is refused."""
     from reuse_torch.errors import InputError

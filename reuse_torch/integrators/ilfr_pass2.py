@@ -206,28 +206,35 @@ class _Workspace:
     """The arrays of one block, allocated once per reconstruction and shared by all its blocks (README, Method M13,
     "block buffers").
 
-    A block of 2^19 rays holds about 300 MB: the trace kernel's outputs
+    A block of 2^19 rays holds about 240 MB: the trace kernel's outputs
     (light, orig, dirs, rho [R, 3], band [R, 2], cast [R]) and the query's
     rows (ent_disk [R, E] int32, ent_w [R, E], ent_n, ray_hits [R] int64,
     :func:`~reuse_torch.reuse.pixel_fold.fold_kernel`). Allocated afresh per
     block, that memory came back from the system each time as new pages for
     the kernel to fault in and zero; :meth:`rows` hands out views of the first
-    R rows instead. Every kernel writes a row before it reads it, so the reuse
-    changes no value.
+    R rows instead, each part allocated when first asked for. Every kernel writes a row
+    before it reads it, so the reuse changes no value.
     """
 
     def __init__(self, rays: int):
         self.rays = rays
-        self.trace = tuple(np.empty((rays, k)) for k in (3, 3, 3, 3, 2)) + (np.empty(rays, bool),)
-        self.query = (np.empty((rays, RAY_ENTRIES), np.int32), np.empty((rays, RAY_ENTRIES)),
-                      np.empty(rays, np.int64), np.empty(rays, np.int64))
+        self._parts: dict[str, tuple] = {}
 
     def rows(self, R: int, part: str) -> tuple:
         """Views of the first R rows of ``part``'s arrays ("trace": light, orig, dirs, rho, band, cast; "query":
-        ent_disk, ent_w, ent_n, ray_hits)."""
+        ent_disk, ent_w, ent_n, ray_hits), allocated for ``rays`` rows on first use."""
         if R > self.rays:
             raise ValueError(f"a block of {R} rays does not fit a workspace of {self.rays}")
-        return tuple(a[:R] for a in getattr(self, part))
+        if part not in self._parts:
+            self._parts[part] = _PARTS[part](self.rays)
+        return tuple(a[:R] for a in self._parts[part])
+
+
+_PARTS = {
+    "trace": lambda rays: tuple(np.empty((rays, k)) for k in (3, 3, 3, 3, 2)) + (np.empty(rays, bool),),
+    "query": lambda rays: (np.empty((rays, RAY_ENTRIES), np.int32), np.empty((rays, RAY_ENTRIES)),
+                           np.empty(rays, np.int64), np.empty(rays, np.int64)),
+}
 
 
 def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: int, clock: _Clock,
