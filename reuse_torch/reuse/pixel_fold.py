@@ -95,7 +95,7 @@ class _FoldScratch(NamedTuple):
 
     ``slot_of`` [M] int32 maps a disk to its row of ``acc`` (-1: not seen in
     this pixel; reset after each pixel); ``acc`` [E, 7] holds the per-disk
-    sums (A rgb, B rgb, B^Y), ``distinct`` [E] the disks in first-seen order
+    sums (A rgb, B rgb, B^Y; B rgb only where V_p and C_p are asked for), ``distinct`` [E] the disks in first-seen order
     and ``sorted_`` [E] the same disks sorted (:func:`_sort_disks`).
     """
 
@@ -181,9 +181,10 @@ def _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heur
         acc[s, 0] += w0
         acc[s, 1] += w1
         acc[s, 2] += w2
-        acc[s, 3] += w0 * w0
-        acc[s, 4] += w1 * w1
-        acc[s, 5] += w2 * w2
+        if with_var:  # B's colour sums feed only V_p and C_p (x0.94 of the fold without them, README M13)
+            acc[s, 3] += w0 * w0
+            acc[s, 4] += w1 * w1
+            acc[s, 5] += w2 * w2
         y = luminance3(w0, w1, w2)
         acc[s, 6] += y * y
     _sort_disks(distinct, n_d, scratch.sorted_, slot_of.shape[0])
@@ -194,16 +195,16 @@ def _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heur
         k = keys[i]
         s = slot_of[k]
         slot_of[k] = -1  # clean for the next pixel
-        a0, a1, a2, b0, b1, b2, bl = acc[s, 0], acc[s, 1], acc[s, 2], acc[s, 3], acc[s, 4], acc[s, 5], acc[s, 6]
+        a0, a1, a2, bl = acc[s, 0], acc[s, 1], acc[s, 2], acc[s, 6]
         acc0 += a0 * psi[k, 0]
         acc1 += a1 * psi[k, 1]
         acc2 += a2 * psi[k, 2]
         a_y = luminance3(a0, a1, a2)
         h += max(a_y * a_y - bl, 0.0)
         if with_var:
-            _add_variance(V, C, j, k, s2, a0, b0, 0)
-            _add_variance(V, C, j, k, s2, a1, b1, 1)
-            _add_variance(V, C, j, k, s2, a2, b2, 2)
+            _add_variance(V, C, j, k, s2, a0, acc[s, 3], 0)
+            _add_variance(V, C, j, k, s2, a1, acc[s, 4], 1)
+            _add_variance(V, C, j, k, s2, a2, acc[s, 5], 2)
     if ns > 0:
         indirect[j, 0], indirect[j, 1], indirect[j, 2] = acc0 / ns, acc1 / ns, acc2 / ns
     heuristic[j] = h
