@@ -1,10 +1,12 @@
-"""Scalar maths for numba kernels: luminance, orthonormal basis, cosine-weighted direction.
+"""Scalar maths for numba kernels: luminance, orthonormal basis, cosine-weighted direction, float64 bits.
 
 The numba dialect of routines that also exist for torch tensors
 (:mod:`reuse_torch.sampling`, :mod:`reuse_torch.color`), with the same
 arithmetic in the same order. Every function takes and returns plain floats
 (tuples of them), is small enough for LLVM to inline, and is meant to be called per
-ray inside a ``prange`` loop.
+ray inside a ``prange`` loop. :func:`float_bits`, :func:`bits_float` and
+:func:`float32_ulp` read and build float64 numbers from their IEEE 754 bits,
+for the ray offsets of :mod:`reuse_torch.shading`.
 """
 
 from __future__ import annotations

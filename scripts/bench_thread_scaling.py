@@ -83,9 +83,11 @@ def kernels(scene_name: str, res: int, n: int) -> dict:
     blocks = np.array_split(np.arange(P), max(1, P * n // ilfr_pass2.RAYS_PER_BLOCK))  # pass 2's block size
     perm, out, ends = cyclic_permutation(1 << 23), np.zeros(64), np.zeros(64, np.int64)
 
+    workspace = ilfr_pass2._Workspace(max(len(b) for b in blocks) * n)  # as reconstruct: no fresh pages per block
+
     def trace():
         for pixels in blocks:
-            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock())
+            ilfr_pass2._trace_block(scene, tracer, pixels, n, key, ilfr_pass2._Clock(), workspace=workspace)
 
     return {"trace and shade": trace, "compute": lambda: compute_kernel(3_000_000, out),
             "dependent loads": lambda: dependent_load_kernel(perm, 60_000, ends)}

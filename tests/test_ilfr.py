@@ -320,10 +320,11 @@ def test_a_reused_workspace_changes_no_value(cornell16):
 
     fresh = [block_terms(0, P // 2), block_terms(P // 2, P - 7)]
     workspace = ilfr_pass2._Workspace(P // 2 * n)
-    block_terms(0, P // 2, workspace)  # fill every buffer, then poison them
-    for part in ("trace", "query"):
+    for part in ("trace", "query"):  # poison every buffer
         for a in workspace.rows(P // 2 * n, part):
             a[...] = np.nan if a.dtype.kind == "f" else -7
+    block = ilfr_pass2._trace_block(scene, tracer, np.arange(4), n, key, ilfr_pass2._Clock(), workspace=workspace)
+    assert np.shares_memory(block.orig, workspace.rows(4 * n, "trace")[1])  # the workspace is really written into
     reused = [block_terms(0, P // 2, workspace), block_terms(P // 2, P - 7, workspace)]
     for want, got in zip(fresh, reused):
         for a, b in zip(want, got):

@@ -55,5 +55,6 @@ def test_float32_ulp_is_ldexp_of_frexp_bit_for_bit(source):
     want = np.array([math.ldexp(1.0, math.frexp(float(x))[1] - 24) if math.isfinite(x) else np.nan for x in xs])
     finite = np.isfinite(xs)
     assert np.array_equal(out[finite].view(np.uint64), want[finite].view(np.uint64))
-    # Python's frexp refuses what C's returns for inf and NaN: the kernel's C calls give 2^-24 there
+    # Python's frexp refuses inf and NaN; C leaves frexp's exponent unspecified there, glibc's is 0, so the
+    # kernel's libm branch gives 2^-24 (the same branch offset_coord took before float32_ulp)
     assert np.all(out[~finite] == 2.0**-24)

@@ -161,7 +161,8 @@ def rows_query(disks: Disks, R: int, cast: np.ndarray, o: np.ndarray, d: np.ndar
 TIMED_PARTS = ("trace and shade", "disk query + fold", "bookkeeping")
 #: rays per block (README, Method M13, "block size"): 2^19 rather than 2^17 made a 256x256, N = 256 render
 #: x0.86 as long (paired), since a block's coherent order then packs rays closer together and there are 4x
-#: fewer parallel kernels to start; 2^20 gained nothing more. About 560 B per ray in flight: ~300 MB
+#: fewer parallel kernels to start; 2^20 gained nothing more. A block's buffers (_Workspace) hold about
+#: 420 B per ray, ~220 MB
 RAYS_PER_BLOCK = 1 << 19
 
 
@@ -206,7 +207,7 @@ class _Workspace:
     """The arrays of one block, allocated once per reconstruction and shared by all its blocks (README, Method M13,
     "block buffers").
 
-    A block of 2^19 rays holds about 240 MB: the trace kernel's outputs
+    A block of 2^19 rays holds about 220 MB (417 B per ray): the trace kernel's outputs
     (light, orig, dirs, rho [R, 3], band [R, 2], cast [R]) and the query's
     rows (ent_disk [R, E] int32, ent_w [R, E], ent_n, ray_hits [R] int64,
     :func:`~reuse_torch.reuse.pixel_fold.fold_kernel`). Allocated afresh per
@@ -246,7 +247,7 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
     into ``workspace``'s arrays (default: new ones)."""
     check_query_mode(query)
     R = len(pixels) * n
-    light, orig, dirs, rho, band, cast = (workspace or _Workspace(R)).rows(R, "trace")
+    light, orig, dirs, rho, band, cast = (_Workspace(R) if workspace is None else workspace).rows(R, "trace")
     cam = scene.camera
     bad = pass2_kernel.trace_reconstruction_rays(
         tracer.rtc.handle, np.ascontiguousarray(pixels, np.int64), int(n), np.uint64(key),
@@ -277,7 +278,8 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
                 np.ascontiguousarray(psi, np.float64), np.zeros((0, 3)) if s2 is None else np.ascontiguousarray(s2, np.float64),
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
                 terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits,
-                *(workspace or _Workspace(len(block.cast))).rows(len(block.cast), "query"), numba.get_num_threads())
+                *(_Workspace(len(block.cast)) if workspace is None else workspace).rows(len(block.cast), "query"),
+                numba.get_num_threads())
     return terms, n_support, n_unsup, int(n_hits.sum()), None
 
 
