@@ -66,31 +66,26 @@ def fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.extending.intrinsic
-def float_bits(typingctx, x):
-    """The IEEE 754 bits of the float64 x as a uint64 (a bit cast, no conversion)."""
-    if not isinstance(x, numba.types.Float) or x.bitwidth != 64:
-        return None
-    sig = numba.types.uint64(numba.types.float64)
+def _bit_cast(src: numba.types.Type, dst: numba.types.Type, doc: str):
+    """An intrinsic that reinterprets a 64-bit ``src`` value's bits as ``dst`` (LLVM's bitcast: no conversion)."""
 
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], context.get_value_type(numba.types.uint64))
+    @numba.extending.intrinsic
+    def cast(typingctx, x):
+        if not (isinstance(x, type(src)) and x.bitwidth == 64):
+            return None
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], context.get_value_type(dst))
+
+        return dst(src), codegen
+
+    cast.__doc__ = doc
+    return cast
 
 
-@numba.extending.intrinsic
-def bits_float(typingctx, u):
-    """The float64 whose IEEE 754 bits are the uint64 u (the inverse of :func:`float_bits`)."""
-    if not isinstance(u, numba.types.Integer) or u.bitwidth != 64:
-        return None
-    sig = numba.types.float64(numba.types.uint64)
-
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], context.get_value_type(numba.types.float64))
-
-    return sig, codegen
-
+float_bits = _bit_cast(numba.types.float64, numba.types.uint64, "The IEEE 754 bits of the float64 x as a uint64.")
+bits_float = _bit_cast(numba.types.uint64, numba.types.float64,
+                       "The float64 whose IEEE 754 bits are the uint64 u (the inverse of float_bits).")
 
 #: the exponent field of a float64, and 2^-23: 2^(E - 1023) 2^-23 = 2^(e - 24) for e = E - 1022
 _EXPONENT_MASK = 0x7FF0000000000000
