@@ -11,7 +11,9 @@ surfaces), and it must hand a ray it cannot answer to the twins.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +112,37 @@ def test_native_query_equals_numba_twins_in_a_cornell_like_room():
     answers = assert_same_answers(bvh, h + 1e-4 * n, cosine_directions(n, rng), 1e-4, np.inf)
     reached = branches_reached(answers)
     assert reached["hits"] > 0.5 and reached["small accepted"] > 0 and reached["merged"] > 0, reached
+
+
+def _build_without_avx512(tmp_path) -> ctypes.CDLL:
+    """disk_walk.c compiled with the package's flags plus -mno-avx512f: the build a CPU without AVX-512 gets."""
+    out = tmp_path / "disk_walk_avx2.so"
+    subprocess.run([*native.compiler(), *native.CFLAGS, "-mno-avx512f", str(native.SOURCE_DIR / "disk_walk.c"), "-o",
+                    str(out), "-lm"], check=True, capture_output=True, timeout=300)
+    return ctypes.CDLL(str(out))
+
+
+@needs_native
+def test_the_kernel_built_without_avx512_gives_the_same_answers(tmp_path):
+    """Where the CPU has AVX-512 the walk records a leaf group's hits by compressing lanes, elsewhere one hit at a
+    time (README, Method M13): both builds must answer as the numba twins do, with the buffer roomy and nearly full."""
+    lib = _build_without_avx512(tmp_path)
+    assert lib.disk_walk_compressed() == 0
+
+    def address(symbol):
+        return ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
+
+    h, n, r, rng = random_disks(6, m=3000, r_lo=0.01, r_hi=0.2)
+    default = build_disk_bvh(h, n, r)
+    walk = default.walk.copy()
+    walk[WALK_FN], walk[WALK_QUERY_FN] = address("disk_walk4"), address("disk_query4")
+    plain = default._replace(walk=walk)
+    x, w = random_rays(rng, 2000)
+    tmax = open_or_short_bands(rng, 2000)
+    for cap in (256, 6):  # at cap 6 most groups find fewer than four free slots and take the one-hit path
+        ints = assert_same_answers(plain, x, w, 1e-4, tmax, cap=cap)[0]
+        assert np.array_equal(assert_same_answers(default, x, w, 1e-4, tmax, cap=cap)[0], ints)
+    assert (ints[:, 0] > 6).any() and (ints[:, 0] > 0).mean() > 0.5
 
 
 @needs_native

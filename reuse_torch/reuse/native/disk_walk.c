@@ -46,6 +46,40 @@ static inline double safe_inv(double d) {
     return d >= 0.0 ? 1e30 : -1e30;
 }
 
+/* With AVX-512 (VL for 256-bit lanes, BMI2 for pext/pdep), a leaf group's hits are recorded by compressing the
+ * passing lanes to the front of each vector and storing whole vectors: no branch per hit, whose outcome (how many
+ * of the four lanes hit) the branch predictor cannot know. The lanes' arithmetic is the scalar loop's operation for
+ * operation (sqrt, one division, z summed in the same order, NaN failing every comparison), and compression keeps
+ * the lanes' order, so the recorded hits are the same bits in the same order (README, Method M13). */
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__BMI2__)
+#define RECORD_COMPRESSED 1
+static inline __attribute__((always_inline)) void record4(int m, int64_t s, __m256d t, __m256d d2, __m256d num,
+                                                          __m256d hx, __m256d hy, __m256d hz, __m256d vwx,
+                                                          __m256d vwy, __m256d vwz, const double *RR, int64_t n,
+                                                          int64_t *slot_out, double *t_out, double *f_out,
+                                                          double *dist_out, double *z_out, uint8_t *back_out,
+                                                          int64_t *n_out) {
+    const __m256d dist = _mm256_sqrt_pd(d2), f = _mm256_div_pd(dist, _mm256_loadu_pd(RR + s));
+    const __mmask8 k = (__mmask8)m & _mm256_cmp_pd_mask(f, _mm256_set1_pd(1.0), _CMP_LT_OQ);
+    if (!k) return;
+    const __m256d z = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, hx), _mm256_mul_pd(vwy, hy)),
+                                    _mm256_mul_pd(vwz, hz));
+    const __m256i slot = _mm256_add_epi64(_mm256_set1_epi64x(s), _mm256_setr_epi64x(0, 1, 2, 3));
+    _mm256_storeu_si256((__m256i *)(slot_out + n), _mm256_maskz_compress_epi64(k, slot));
+    _mm256_storeu_pd(t_out + n, _mm256_maskz_compress_pd(k, t));
+    _mm256_storeu_pd(f_out + n, _mm256_maskz_compress_pd(k, f));
+    _mm256_storeu_pd(dist_out + n, _mm256_maskz_compress_pd(k, dist));
+    _mm256_storeu_pd(z_out + n, _mm256_maskz_compress_pd(k, z));
+    /* back = num >= 0 for the kept lanes, one byte each (the four bytes are in the buffer: n + 4 <= cap) */
+    const unsigned back = _pext_u32(_mm256_cmp_pd_mask(num, _mm256_setzero_pd(), _CMP_GE_OQ), k);
+    const uint32_t bytes = _pdep_u32(back, 0x01010101u);
+    __builtin_memcpy(back_out + n, &bytes, 4);
+    *n_out = n + __builtin_popcount(k);
+}
+#else
+#define RECORD_COMPRESSED 0
+#endif
+
 static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, const double *ray,
                                                             const int64_t *io) {
     const double *boxes = (const double *)tree[WALK_BOXES];
@@ -128,6 +162,13 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
             int m = _mm256_movemask_pd(ok);
             if (s1 - s < 4) m &= (1 << (s1 - s)) - 1;
             if (!m) continue;
+#if RECORD_COMPRESSED
+            if (n + 4 <= cap) { /* room for four whole lanes: record the group without a branch per hit */
+                record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, RR, n, slot_out, t_out, f_out, dist_out, z_out,
+                        back_out, &n);
+                continue;
+            }
+#endif
             double tl[4], d2l[4], numl[4], hxl[4], hyl[4], hzl[4];
             _mm256_storeu_pd(tl, t);
             _mm256_storeu_pd(d2l, d2);
@@ -157,6 +198,9 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
 }
 
 int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) { return walk4(tree, ray, io); }
+
+/* 1 if this build records a leaf group's hits by compression (AVX-512), else 0: for tests */
+int64_t disk_walk_compressed(void) { return RECORD_COMPRESSED; }
 
 
 /* ------------------------------------------------------------------------------------------------------------
