@@ -11,6 +11,9 @@
  * which a ray's hits are stored differs, and query step 2 sorts them by
  * (depth, disk index).
  *
+ * Where the compiler targets AVX-512 (VL and BMI2), record4 stores a leaf group's hits by lane compression instead
+ * of one at a time (see there); disk_walk_compressed tells which build this is.
+ *
  * disk_query4 is steps 1-5 for one ray: the walk, then the C twins of the numba steps 2-5
  * (reuse_torch.reuse.surface_select), see below; disk_select4 runs steps 3-5 alone (for tests).
  *
