@@ -56,15 +56,15 @@ static inline double safe_inv(double d) {
  * the lanes' order, so the recorded hits are the same bits in the same order (README, Method M13). */
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__BMI2__)
 #define RECORD_COMPRESSED 1
-static inline __attribute__((always_inline)) void record4(int m, int64_t s, __m256d t, __m256d d2, __m256d num,
-                                                          __m256d hx, __m256d hy, __m256d hz, __m256d vwx,
-                                                          __m256d vwy, __m256d vwz, const double *RR, int64_t n,
-                                                          int64_t *slot_out, double *t_out, double *f_out,
-                                                          double *dist_out, double *z_out, uint8_t *back_out,
-                                                          int64_t *n_out) {
+/* the group's hits (pre-test mask m, slots s .. s + 3) stored from position n on; returns n after them */
+static inline __attribute__((always_inline)) int64_t record4(int m, int64_t s, __m256d t, __m256d d2, __m256d num,
+                                                             __m256d hx, __m256d hy, __m256d hz, __m256d vwx,
+                                                             __m256d vwy, __m256d vwz, const double *RR, int64_t n,
+                                                             int64_t *slot_out, double *t_out, double *f_out,
+                                                             double *dist_out, double *z_out, uint8_t *back_out) {
     const __m256d dist = _mm256_sqrt_pd(d2), f = _mm256_div_pd(dist, _mm256_loadu_pd(RR + s));
     const __mmask8 k = (__mmask8)m & _mm256_cmp_pd_mask(f, _mm256_set1_pd(1.0), _CMP_LT_OQ);
-    if (!k) return;
+    if (!k) return n;
     const __m256d z = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, hx), _mm256_mul_pd(vwy, hy)),
                                     _mm256_mul_pd(vwz, hz));
     const __m256i slot = _mm256_add_epi64(_mm256_set1_epi64x(s), _mm256_setr_epi64x(0, 1, 2, 3));
@@ -77,7 +77,7 @@ static inline __attribute__((always_inline)) void record4(int m, int64_t s, __m2
     const unsigned back = _pext_u32(_mm256_cmp_pd_mask(num, _mm256_setzero_pd(), _CMP_GE_OQ), k);
     const uint32_t bytes = _pdep_u32(back, 0x01010101u);
     __builtin_memcpy(back_out + n, &bytes, 4);
-    *n_out = n + __builtin_popcount(k);
+    return n + __builtin_popcount(k);
 }
 #else
 #define RECORD_COMPRESSED 0
@@ -167,8 +167,8 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
             if (!m) continue;
 #if RECORD_COMPRESSED
             if (n + 4 <= cap) { /* room for four whole lanes: record the group without a branch per hit */
-                record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, RR, n, slot_out, t_out, f_out, dist_out, z_out,
-                        back_out, &n);
+                n = record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, RR, n, slot_out, t_out, f_out, dist_out,
+                            z_out, back_out);
                 continue;
             }
 #endif
