@@ -31,7 +31,7 @@ from reuse_torch.reuse.disk_query import (COUNTER_FIELDS, QUERY_CONSTANTS, RESUL
 from reuse_torch.reuse.disks import Disks
 from reuse_torch.reuse.surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, HULL_SHRINK, MERGED, NUM_COUNTERS,
                                               SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _select_surface)
-from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_QUERY_FN
+from reuse_torch.reuse.wide_bvh import IO_STACK_CAP, WALK_FN, WALK_LEAVES_FN, WALK_QUERY_FN, WALK_SCAN_FN
 from reuse_torch.scene import get_scene
 from reuse_torch.tracer import Tracer
 
@@ -136,6 +136,7 @@ def test_the_kernel_built_without_avx512_gives_the_same_answers(tmp_path):
     default = build_disk_bvh(h, n, r)
     walk = default.walk.copy()
     walk[WALK_FN], walk[WALK_QUERY_FN] = address("disk_walk4"), address("disk_query4")
+    walk[WALK_LEAVES_FN], walk[WALK_SCAN_FN] = address("disk_leaves"), address("disk_query4_scan")
     plain = default._replace(walk=walk)
     x, w = random_rays(rng, 2000)
     tmax = open_or_short_bands(rng, 2000)

@@ -73,11 +73,21 @@ from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, collect_h
                   record_matches)
 from .surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS,
                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _F, _select_surface, _sorted_hits)
-from .wide_bvh import (IO_ARCS, IO_CONST, IO_FIELDS, IO_KPOS, IO_KZ, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD,
-                       IO_SID, IO_TOTAL, WALK_QUERY_FN)
+from .wide_bvh import (IO_ARCS, IO_CONST, IO_FIELDS, IO_KPOS, IO_KZ, IO_LIST_BOX, IO_LIST_CAP, IO_LIST_LEAF,
+                       IO_LIST_N, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD, IO_SID, IO_TOTAL, WALK_LEAVES_FN,
+                       WALK_QUERY_FN, WALK_SCAN_FN)
 
 HIT_CAP = 256
 OUT_CAP = 32
+#: rays per batch of :func:`leaf_list`: consecutive rays of the coherent order share one list of leaves
+#: (README, Method M13, "leaf lists"; 16 to 128 are within 5 % of each other on a captured block, 64 the fastest)
+LIST_RAYS = 64
+#: leaves a list holds; a batch whose box overlaps more runs the walk (at 256x256, M_p = 4 a batch of 32 rays
+#: lists 37 leaves on average, 1 % of batches more than 150)
+LIST_CAP = 256
+#: the batch box's padding relative to the size of its coordinates: the slab test's rounding moves a segment by
+#: a few units in the last place (2^-52 relative), so a leaf whose box test passes overlaps the padded box
+LIST_PAD = 1e-6
 
 #: the DiskQueryResult field of each counter column
 COUNTER_FIELDS = ("num_hits", "num_culled", "num_merged", "num_small_accepted", "num_zero_weight")
@@ -133,7 +143,8 @@ class QueryBuffer(NamedTuple):
     [cap] (disk index): the kept hits in depth order (step 2); ``k_z``,
     ``k_pos`` [cap]: the sort's scratch; ``arcs`` [2, 3]: `_covers`' scratch.
     ``consts``, ``result`` [6] int64 and ``total`` [1] are the native kernel's
-    constants and answers, ``io`` its record (the hit buffer's, then these arrays' addresses).
+    constants and answers, ``io`` its record (the hit buffer's, then these arrays' addresses);
+    ``list_*`` and ``box`` hold the leaf list of :func:`leaf_list`.
     """
 
     hits: HitBuffer
@@ -146,6 +157,9 @@ class QueryBuffer(NamedTuple):
     consts: np.ndarray
     result: np.ndarray
     total: np.ndarray
+    list_box: np.ndarray  # [LIST_CAP / 4, 24]: the leaf list's boxes, four lanes per row as a wide node's
+    list_leaf: np.ndarray  # [LIST_CAP] int64: its binary leaves
+    box: np.ndarray  # [6]: the box it was made for (lo x, y, z, hi x, y, z), the kernel's argument
     io: np.ndarray  # [IO_QUERY_FIELDS] int64
 
 
@@ -168,11 +182,15 @@ def query_buffer(cap):
     io[IO_SD], io[IO_SBACK], io[IO_SID] = sd.ctypes.data, sback.ctypes.data, sid.ctypes.data
     io[IO_KZ], io[IO_KPOS], io[IO_ARCS] = k_z.ctypes.data, k_pos.ctypes.data, arcs.ctypes.data
     io[IO_CONST], io[IO_RESULT], io[IO_TOTAL] = consts.ctypes.data, result.ctypes.data, total.ctypes.data
-    return QueryBuffer(hits, sd, sback, sid, k_z, k_pos, arcs, consts, result, total, io)
+    list_box, list_leaf = np.zeros((LIST_CAP // 4, 24)), np.zeros(LIST_CAP, np.int64)
+    io[IO_LIST_BOX], io[IO_LIST_LEAF], io[IO_LIST_N], io[IO_LIST_CAP] = (list_box.ctypes.data, list_leaf.ctypes.data,
+                                                                         -1, LIST_CAP)
+    return QueryBuffer(hits, sd, sback, sid, k_z, k_pos, arcs, consts, result, total, list_box, list_leaf,
+                       np.zeros(6), io)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
+def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters, scan=False):
     """Steps 1-5 for one ray into the :class:`QueryBuffer` ``buf``: (hits, kept, lo, hi, total).
 
     As :func:`_select_surface`: the accepted surface is sorted positions
@@ -180,7 +198,9 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
     ``counters`` [NUM_COUNTERS] gets the MERGED, SMALL_ACCEPTED and
     ZERO_WEIGHT surfaces added. If the hits overflow the buffer, only their
     number is defined (kept = 0, lo = hi = -1). The native kernel
-    ``disk_query4`` answers when it is available, else its twins
+    ``disk_query4`` answers when it is available (``disk_query4_scan`` with
+    ``scan``: step 1 scans the leaf list :func:`leaf_list` put in ``buf`` for a box holding this ray's segment),
+    else its twins
     :func:`~.bvh.collect_hits` (the native walk or the numba walk; the numba
     walk alone when the kernel refused the ray for its stack),
     :func:`~.surface_select._sorted_hits` and
@@ -188,8 +208,9 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
     """
     walk = bvh.walk
     if walk[WALK_QUERY_FN] != 0 and record_matches(bvh):
-        n_hits = call_kernel(walk[WALK_QUERY_FN], data_address(walk),
-                             ray_record(buf.hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax), data_address(buf.io))
+        fn = walk[WALK_SCAN_FN] if scan else walk[WALK_QUERY_FN]
+        n_hits = call_kernel(fn, data_address(walk), ray_record(buf.hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax),
+                             data_address(buf.io))
         if n_hits >= 0:
             res = buf.result
             counters[MERGED] += res[RESULT_MERGED]
@@ -206,6 +227,46 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters):
     nk = _sorted_hits(n_hits, bvh, buf)
     lo, hi, total = _select_surface(nk, buf.sd, buf.sback, ox, oy, oz, wx, wy, wz, buf.arcs, counters)
     return n_hits, nk, lo, hi, total
+
+
+@njit(cache=True, error_model="numpy")
+def batch_box(orig, dirs, band, order, i0, i1, box):
+    """box [6] = (lo, hi) holding the segments x + t w, band[r, 0] <= t <= band[r, 1], of rays order[i0:i1], padded
+    by :data:`LIST_PAD` of its coordinates' and the origins' size; False if a segment is not finite (an open band,
+    "disks" mode) or the batch is empty, and then the box is not defined."""
+    if i1 <= i0:
+        return False
+    for a in range(3):
+        box[a], box[3 + a] = np.inf, -np.inf
+    size = 0.0
+    for i in range(i0, i1):
+        r = order[i]
+        for a in range(3):
+            p0, p1 = orig[r, a] + band[r, 0] * dirs[r, a], orig[r, a] + band[r, 1] * dirs[r, a]
+            if not (math.isfinite(p0) and math.isfinite(p1)):  # (min and max would pass a NaN by)
+                return False
+            box[a] = min(box[a], p0, p1)
+            box[3 + a] = max(box[3 + a], p0, p1)
+            size = max(size, abs(orig[r, a]), abs(p0), abs(p1))
+    pad = LIST_PAD * size + 1e-300  # (an extent is at most twice the size)
+    for a in range(3):
+        box[a] -= pad
+        box[3 + a] += pad
+    return True
+
+
+@njit(cache=True, inline="always")
+def leaf_list(bvh, buf):
+    """Put in ``buf`` the list of leaves whose boxes overlap ``buf.box`` (native ``disk_leaves``); True if it
+    holds them all, False if they exceed :data:`LIST_CAP` or the native kernels are off (then rays take the walk).
+
+    Every leaf a ray's walk reaches is in the list when the box holds the ray's segment (:func:`batch_box`), and
+    ``query_ray(..., scan=True)`` then gives the walk's answer bit for bit (README, Method M13, "leaf lists").
+    """
+    walk = bvh.walk
+    if walk[WALK_LEAVES_FN] == 0 or walk[WALK_SCAN_FN] == 0 or not record_matches(bvh):
+        return False
+    return call_kernel(walk[WALK_LEAVES_FN], data_address(walk), data_address(buf.box), data_address(buf.io)) >= 0
 
 
 # ----------------------------------------------------------------------------

@@ -9,7 +9,8 @@ reconstruction rays each:
    same BVH nodes and disks run one after another): the exact disk query of
    each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
    :func:`~.disk_query.query_ray`, steps 1-5 in the native kernel where it
-   builds, else its numba twins;
+   builds, step 1 by a scan of the leaf list its batch of rays shares
+   (:func:`~.disk_query.leaf_list`), else its numba twins;
    a ray with more hits than the buffer holds is re-run with a buffer sized
    from its count, as there), its entries (disk, u) kept in a row of its own;
 2. :func:`fold_pixels`, parallel over pixels: the weights
@@ -42,7 +43,7 @@ from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from ..work_queue import new_counter, take
 from .bvh import CHUNK
-from .disk_query import HIT_CAP, query_buffer, query_ray
+from .disk_query import HIT_CAP, LIST_RAYS, batch_box, leaf_list, query_buffer, query_ray
 from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
 
@@ -285,17 +286,19 @@ def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1):
+def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1, list_rays=LIST_RAYS):
     """Steps 1-6 for the rays ``order`` [Q] (:func:`coherent_order`), each into its own row of the entry arrays.
 
     ent_disk [R, E] int32, ent_w [R, E]: ray r's first E entries (disk, u)
     front to back; ent_n [R]: its number of entries (-1: unsupported; more
     than E: the fold queries it again); ray_hits [R]: its disk hits (step 1).
     Each of ``threads`` work items takes the next chunk of ``order`` until
-    none is left (:mod:`reuse_torch.work_queue`).
+    none is left (:mod:`reuse_torch.work_queue`). Every ``list_rays`` consecutive rays share one
+    :func:`~.disk_query.leaf_list` for step 1 (0: each ray walks the tree); the answers are the same either way.
     """
     Q, E = order.shape[0], ent_disk.shape[1]
     n_chunks, counter = (Q + CHUNK - 1) // CHUNK, new_counter()
+    batch = list_rays if list_rays > 0 else CHUNK
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
@@ -305,32 +308,38 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
             c = take(counter)
             if c >= n_chunks:
                 break
-            for i in range(c * CHUNK, min(Q, (c + 1) * CHUNK)):
-                # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that passes
-                # the scratch cost 10 % of the query)
-                if i + PREFETCH_AHEAD < Q:
-                    _prefetch_rows(order[i + PREFETCH_AHEAD], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
-                r = order[i]
-                ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
-                nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf, counters)
-                while nh > cap:  # re-run with room for every hit, as query_disks does
-                    cap = _pow2_at_least(nh)
-                    buf = query_buffer(cap)
-                    sd, sback, sid = buf.sd, buf.sback, buf.sid
+            for i0 in range(c * CHUNK, min(Q, (c + 1) * CHUNK), batch):
+                i1 = min(Q, (c + 1) * CHUNK, i0 + batch)
+                scan = list_rays > 0 and batch_box(orig, dirs, band, order, i0, i1, buf.box) and leaf_list(bvh, buf)
+                for i in range(i0, i1):
+                    # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that
+                    # passes the scratch cost 10 % of the query)
+                    if i + PREFETCH_AHEAD < Q:
+                        _prefetch_rows(order[i + PREFETCH_AHEAD], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
+                    r = order[i]
+                    ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
                     nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
-                                                     counters)
-                ray_hits[r] = nh
-                if lo < 0:
-                    ent_n[r] = -1
-                    continue
-                n_out = 0
-                for k in range(lo, hi):
-                    if sback[k]:
-                        continue  # colour 0: in the normaliser, not in the output
-                    if n_out < E:
-                        ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
-                    n_out += 1
-                ent_n[r] = n_out
+                                                     counters, scan)
+                    while nh > cap:  # re-run with room for every hit, as query_disks does
+                        cap = _pow2_at_least(nh)
+                        buf = query_buffer(cap)
+                        sd, sback, sid = buf.sd, buf.sback, buf.sid
+                        nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
+                                                         counters)
+                        # the new buffer has no leaf list: the batch's next rays walk
+                        scan = False
+                    ray_hits[r] = nh
+                    if lo < 0:
+                        ent_n[r] = -1
+                        continue
+                    n_out = 0
+                    for k in range(lo, hi):
+                        if sback[k]:
+                            continue  # colour 0: in the normaliser, not in the output
+                        if n_out < E:
+                            ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
+                        n_out += 1
+                    ent_n[r] = n_out
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

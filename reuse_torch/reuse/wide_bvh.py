@@ -34,14 +34,16 @@ WIDTH = 4
 SOA_ROWS = 8
 #: the tree record's fields, in native/disk_walk.c's order
 (WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES,
- WALK_QUERY_FN, WALK_DISK_INDEX) = range(11)
-WALK_FIELDS = 11
+ WALK_QUERY_FN, WALK_DISK_INDEX, WALK_LEAVES_FN, WALK_SCAN_FN) = range(13)
+WALK_FIELDS = 13
 #: the hit buffer's record (:func:`~.bvh.hit_buffer`): pointers to its arrays and their capacities
 IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP = range(9)
 IO_FIELDS = 9
 #: the query buffer's record (:func:`~.disk_query.query_buffer`): the hit buffer's, then the arrays of steps 2-5
 IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL = range(IO_FIELDS, IO_FIELDS + 9)
-IO_QUERY_FIELDS = IO_FIELDS + 9
+#: ... then the leaf list of a batch of rays (``disk_leaves``): its boxes, leaves, length and capacity
+IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP = range(IO_FIELDS + 9, IO_FIELDS + 13)
+IO_QUERY_FIELDS = IO_FIELDS + 13
 
 
 @njit(cache=True, inline="always")
@@ -111,8 +113,9 @@ def widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, 
           miss_d2_factor: float) -> tuple[np.ndarray, np.ndarray]:
     """The 4-wide tree of a binary disk BVH: (wide [bytes] uint8, walk [WALK_FIELDS] int64).
 
-    ``walk[WALK_FN]`` is the native walk's address and ``walk[WALK_QUERY_FN]``
-    that of the whole per-ray query (the walk, then query steps 2-5), 0 when
+    ``walk[WALK_FN]`` is the native walk's address, ``walk[WALK_QUERY_FN]``
+    that of the whole per-ray query (the walk, then query steps 2-5), ``walk[WALK_LEAVES_FN]`` and
+    ``walk[WALK_SCAN_FN]`` those of a batch's leaf list and of the query that scans it, 0 when
     the native kernels are off or unavailable (the numba walk then runs); an empty BVH gets an
     all-zero record. The record's pointers refer to ``wide`` and to the
     binary tree's ``start``, ``count`` and ``disk_index``: valid while the DiskBVH holding all of them lives, which
@@ -135,7 +138,10 @@ def widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, 
     soa[6, :m] = radii * radii * miss_d2_factor  # bvh.collect_hits' pre-test bound, the same product
     soa[7, :m] = radii
     walk[WALK_FN] = kernel_address("disk_walk", "disk_walk4")
-    walk[WALK_QUERY_FN] = kernel_address("disk_walk", "disk_query4") if walk[WALK_FN] else 0
+    if walk[WALK_FN]:
+        walk[WALK_QUERY_FN] = kernel_address("disk_walk", "disk_query4")
+        walk[WALK_LEAVES_FN] = kernel_address("disk_walk", "disk_leaves")
+        walk[WALK_SCAN_FN] = kernel_address("disk_walk", "disk_query4_scan")
     walk[WALK_BOXES], walk[WALK_CHILD], walk[WALK_NCHILD] = boxes.ctypes.data, child.ctypes.data, nchild.ctypes.data
     walk[WALK_START], walk[WALK_COUNT] = start.ctypes.data, count.ctypes.data
     walk[WALK_SOA], walk[WALK_STRIDE], walk[WALK_NODES] = soa.ctypes.data, stride, n4

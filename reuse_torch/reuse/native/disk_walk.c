@@ -16,11 +16,13 @@
  *
  * disk_query4 is steps 1-5 for one ray: the walk, then the C twins of the numba steps 2-5
  * (reuse_torch.reuse.surface_select), see below; disk_select4 runs steps 3-5 alone (for tests).
+ * disk_leaves and disk_query4_scan are the same query for a batch of rays that lie close together: one list of
+ * leaves for the batch, then each ray's step 1 by a scan of that list (the "leaf lists" section below).
  *
  * Records (int64 arrays built by reuse_torch.reuse.wide_bvh, bvh.hit_buffer and disk_query.query_buffer):
  *   tree[WALK_*]: see the WALK_ indices below;
  *   ray[8]:  x, w, tmin, tmax (doubles);
- *   io[IO_*]: the hit buffer's arrays and capacities, then (query buffer) the arrays of steps 2-5.
+ *   io[IO_*]: the hit buffer's arrays and capacities, then (query buffer) the arrays of steps 2-5 and the leaf list.
  * The walk returns the number of hits (stored up to io[IO_CAP]), or -1 if the stack
  * would overflow (the caller then runs the numba walk).
  */
@@ -29,9 +31,10 @@
 #include <stdint.h>
 
 enum { WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES,
-       WALK_QUERY_FN, WALK_DISK_INDEX };
+       WALK_QUERY_FN, WALK_DISK_INDEX, WALK_LEAVES_FN, WALK_SCAN_FN };
 enum { IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP,
-       IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL };
+       IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL,
+       IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP };
 /* the query's constants (disk_query.QUERY_CONSTANTS, one definition) and results (disk_query.RESULT_*) */
 enum { C_CONFLICT_EPS, C_PLANE_SLACK, C_SHRINK1, C_SHRINK2, C_SHRINK3, C_PI, C_TWO_PI, C_SMALL_LIMIT };
 enum { R_KEPT, R_LO, R_HI, R_MERGED, R_SMALL_ACCEPTED, R_ZERO_WEIGHT, R_FIELDS };
@@ -83,52 +86,153 @@ static inline __attribute__((always_inline)) int64_t record4(int m, int64_t s, _
 #define RECORD_COMPRESSED 0
 #endif
 
+/* one ray's lanes for the box and disk tests (the ray record x, w, tmin, tmax) */
+typedef struct {
+    __m256d vix, viy, viz, voix, voiy, voiz, vtmin, vtmax, vox, voy, voz, vwx, vwy, vwz;
+    double wx, wy, wz;
+} RayLanes;
+
+static inline __attribute__((always_inline)) RayLanes ray_lanes(const double *ray) {
+    const double ox = ray[0], oy = ray[1], oz = ray[2], wx = ray[3], wy = ray[4], wz = ray[5];
+    const double ix = safe_inv(wx), iy = safe_inv(wy), iz = safe_inv(wz);
+    const RayLanes r = {_mm256_set1_pd(ix), _mm256_set1_pd(iy), _mm256_set1_pd(iz),
+                        _mm256_set1_pd(ox * ix), _mm256_set1_pd(oy * iy), _mm256_set1_pd(oz * iz),
+                        _mm256_set1_pd(ray[6]), _mm256_set1_pd(ray[7]), _mm256_set1_pd(ox), _mm256_set1_pd(oy),
+                        _mm256_set1_pd(oz), _mm256_set1_pd(wx), _mm256_set1_pd(wy), _mm256_set1_pd(wz), wx, wy, wz};
+    return r;
+}
+
+/* bvh._box_hit on four boxes B = lo x, y, z, hi x, y, z, four lanes each: the mask of the lanes the ray's
+ * segment tmin < t < tmax meets */
+static inline __attribute__((always_inline)) int box4(const double *B, const RayLanes *r) {
+    __m256d t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 0), r->vix), r->voix);
+    __m256d t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 12), r->vix), r->voix);
+    __m256d tn = PYMIN(t0, t1), tf = PYMAX(t0, t1);
+    t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 4), r->viy), r->voiy);
+    t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 16), r->viy), r->voiy);
+    tn = PYMAX(tn, PYMIN(t0, t1));
+    tf = PYMIN(tf, PYMAX(t0, t1));
+    t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 8), r->viz), r->voiz);
+    t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 20), r->viz), r->voiz);
+    tn = PYMAX(tn, PYMIN(t0, t1));
+    tf = PYMIN(tf, PYMAX(t0, t1));
+    tn = PYMAX(PYMAX(tn, r->vtmin), _mm256_setzero_pd()); /* max(tn, tmin, 0.0) */
+    tf = PYMIN(tf, r->vtmax);
+    return _mm256_movemask_pd(_mm256_cmp_pd(tn, tf, _CMP_LE_OQ));
+}
+
+/* the tree's leaves and slot table (the record's pointers), and the hit buffer a ray's hits go to */
+typedef struct {
+    const int64_t *start, *count, *disk_index;
+    const double *CX, *CY, *CZ, *NX, *NY, *NZ, *R2, *RR;
+} Slots;
+typedef struct {
+    int64_t *slot;
+    double *t, *f, *dist, *z;
+    uint8_t *back;
+    int64_t cap;
+} Hits;
+
+static inline __attribute__((always_inline)) Slots slots_of(const int64_t *tree) {
+    const double *soa = (const double *)tree[WALK_SOA];
+    const int64_t stride = tree[WALK_STRIDE];
+    const Slots d = {(const int64_t *)tree[WALK_START], (const int64_t *)tree[WALK_COUNT],
+                     (const int64_t *)tree[WALK_DISK_INDEX], soa + S_CX * stride, soa + S_CY * stride,
+                     soa + S_CZ * stride, soa + S_NX * stride, soa + S_NY * stride, soa + S_NZ * stride,
+                     soa + S_R2 * stride, soa + S_R * stride};
+    return d;
+}
+
+static inline __attribute__((always_inline)) Hits hits_of(const int64_t *io) {
+    const Hits h = {(int64_t *)io[IO_SLOT], (double *)io[IO_T], (double *)io[IO_F], (double *)io[IO_DIST],
+                    (double *)io[IO_Z], (uint8_t *)io[IO_BACK], io[IO_CAP]};
+    return h;
+}
+
+/* bvh.collect_hits' disk test on binary leaf b's slots, four at a time: its hits stored from position n on
+ * (counted beyond the buffer's capacity, stored up to it); returns n after them */
+static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
+                                                                int64_t n, const Hits *o) {
+    const int64_t s0 = d->start[b], s1 = s0 + d->count[b];
+    const __m256d vox = r->vox, voy = r->voy, voz = r->voz, vwx = r->vwx, vwy = r->vwy, vwz = r->vwz;
+    const __m256d vzero = _mm256_setzero_pd();
+    /* the leaf's disk indices, which step 2 reads for the hits: fetched while the leaf is tested */
+    _mm_prefetch((const char *)(d->disk_index + s0), _MM_HINT_T0);
+    _mm_prefetch((const char *)(d->disk_index + s1 - 1), _MM_HINT_T0);
+    for (int64_t s = s0; s < s1; s += 4) {
+        const __m256d cx = _mm256_loadu_pd(d->CX + s), cy = _mm256_loadu_pd(d->CY + s);
+        const __m256d cz = _mm256_loadu_pd(d->CZ + s);
+        const __m256d nx = _mm256_loadu_pd(d->NX + s), ny = _mm256_loadu_pd(d->NY + s);
+        const __m256d nz = _mm256_loadu_pd(d->NZ + s);
+        const __m256d hx = _mm256_sub_pd(cx, vox), hy = _mm256_sub_pd(cy, voy), hz = _mm256_sub_pd(cz, voz);
+        const __m256d denom = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, nx), _mm256_mul_pd(vwy, ny)),
+                                            _mm256_mul_pd(vwz, nz));
+        const __m256d num = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny)),
+                                          _mm256_mul_pd(hz, nz));
+        const __m256d t = _mm256_div_pd(num, denom);
+        __m256d ok = _mm256_and_pd(_mm256_cmp_pd(t, r->vtmin, _CMP_GT_OQ), _mm256_cmp_pd(t, r->vtmax, _CMP_LT_OQ));
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(denom, vzero, _CMP_NEQ_UQ));
+        const __m256d qx = _mm256_sub_pd(_mm256_add_pd(vox, _mm256_mul_pd(t, vwx)), cx);
+        const __m256d qy = _mm256_sub_pd(_mm256_add_pd(voy, _mm256_mul_pd(t, vwy)), cy);
+        const __m256d qz = _mm256_sub_pd(_mm256_add_pd(voz, _mm256_mul_pd(t, vwz)), cz);
+        const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, qx), _mm256_mul_pd(qy, qy)),
+                                         _mm256_mul_pd(qz, qz));
+        /* not (d2 > R^2 MISS_D2_FACTOR): a NaN d2 passes here and fails f < 1 below, as in numba */
+        ok = _mm256_andnot_pd(_mm256_cmp_pd(d2, _mm256_loadu_pd(d->R2 + s), _CMP_GT_OQ), ok);
+        int m = _mm256_movemask_pd(ok);
+        if (s1 - s < 4) m &= (1 << (s1 - s)) - 1;
+        if (!m) continue;
+#if RECORD_COMPRESSED
+        if (n + 4 <= o->cap) { /* room for four whole lanes: record the group without a branch per hit */
+            n = record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, d->RR, n, o->slot, o->t, o->f, o->dist, o->z,
+                        o->back);
+            continue;
+        }
+#endif
+        double tl[4], d2l[4], numl[4], hxl[4], hyl[4], hzl[4];
+        _mm256_storeu_pd(tl, t);
+        _mm256_storeu_pd(d2l, d2);
+        _mm256_storeu_pd(numl, num);
+        _mm256_storeu_pd(hxl, hx);
+        _mm256_storeu_pd(hyl, hy);
+        _mm256_storeu_pd(hzl, hz);
+        while (m) {
+            const int i = __builtin_ctz(m);
+            m &= m - 1;
+            const double dist = sqrt(d2l[i]), f = dist / d->RR[s + i];
+            if (f < 1.0) {
+                if (n < o->cap) {
+                    o->slot[n] = s + i;
+                    o->t[n] = tl[i];
+                    o->f[n] = f;
+                    o->dist[n] = dist;
+                    o->z[n] = r->wx * hxl[i] + r->wy * hyl[i] + r->wz * hzl[i];
+                    o->back[n] = numl[i] >= 0.0;
+                }
+                n++;
+            }
+        }
+    }
+    return n;
+}
+
+/* Step 1 by the 4-wide walk from the root */
 static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, const double *ray,
                                                             const int64_t *io) {
     const double *boxes = (const double *)tree[WALK_BOXES];
     const int64_t *child = (const int64_t *)tree[WALK_CHILD], *nchild = (const int64_t *)tree[WALK_NCHILD];
-    const int64_t *start = (const int64_t *)tree[WALK_START], *count = (const int64_t *)tree[WALK_COUNT];
-    const double *soa = (const double *)tree[WALK_SOA];
-    const int64_t stride = tree[WALK_STRIDE], *disk_index = (const int64_t *)tree[WALK_DISK_INDEX];
-    const double *CX = soa + S_CX * stride, *CY = soa + S_CY * stride, *CZ = soa + S_CZ * stride;
-    const double *NX = soa + S_NX * stride, *NY = soa + S_NY * stride, *NZ = soa + S_NZ * stride;
-    const double *R2 = soa + S_R2 * stride, *RR = soa + S_R * stride;
-    int64_t *slot_out = (int64_t *)io[IO_SLOT], *stack = (int64_t *)io[IO_STACK];
-    double *t_out = (double *)io[IO_T], *f_out = (double *)io[IO_F], *dist_out = (double *)io[IO_DIST];
-    double *z_out = (double *)io[IO_Z];
-    uint8_t *back_out = (uint8_t *)io[IO_BACK];
-    const int64_t cap = io[IO_CAP], stack_cap = io[IO_STACK_CAP];
-    const double ox = ray[0], oy = ray[1], oz = ray[2], wx = ray[3], wy = ray[4], wz = ray[5];
-    const double tmin = ray[6], tmax = ray[7];
+    int64_t *stack = (int64_t *)io[IO_STACK];
+    const int64_t stack_cap = io[IO_STACK_CAP];
     if (tree[WALK_NODES] == 0) return 0;
-
-    const double ix = safe_inv(wx), iy = safe_inv(wy), iz = safe_inv(wz);
-    const __m256d vix = _mm256_set1_pd(ix), viy = _mm256_set1_pd(iy), viz = _mm256_set1_pd(iz);
-    const __m256d voix = _mm256_set1_pd(ox * ix), voiy = _mm256_set1_pd(oy * iy), voiz = _mm256_set1_pd(oz * iz);
-    const __m256d vtmin = _mm256_set1_pd(tmin), vtmax = _mm256_set1_pd(tmax), vzero = _mm256_setzero_pd();
-    const __m256d vox = _mm256_set1_pd(ox), voy = _mm256_set1_pd(oy), voz = _mm256_set1_pd(oz);
-    const __m256d vwx = _mm256_set1_pd(wx), vwy = _mm256_set1_pd(wy), vwz = _mm256_set1_pd(wz);
+    const Slots d = slots_of(tree);
+    const Hits o = hits_of(io);
+    const RayLanes r = ray_lanes(ray);
     int64_t n = 0, sp = 0;
     stack[sp++] = 0;
     while (sp > 0) {
         const int64_t node = stack[--sp];
         if (node >= 0) {
-            /* bvh._box_hit on four children: boxes [node] = lo x, y, z, hi x, y, z, four lanes each */
-            const double *B = boxes + 24 * node;
-            __m256d t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 0), vix), voix);
-            __m256d t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 12), vix), voix);
-            __m256d tn = PYMIN(t0, t1), tf = PYMAX(t0, t1);
-            t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 4), viy), voiy);
-            t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 16), viy), voiy);
-            tn = PYMAX(tn, PYMIN(t0, t1));
-            tf = PYMIN(tf, PYMAX(t0, t1));
-            t0 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 8), viz), voiz);
-            t1 = _mm256_sub_pd(_mm256_mul_pd(_mm256_loadu_pd(B + 20), viz), voiz);
-            tn = PYMAX(tn, PYMIN(t0, t1));
-            tf = PYMIN(tf, PYMAX(t0, t1));
-            tn = PYMAX(PYMAX(tn, vtmin), vzero); /* max(tn, tmin, 0.0) */
-            tf = PYMIN(tf, vtmax);
-            int m = _mm256_movemask_pd(_mm256_cmp_pd(tn, tf, _CMP_LE_OQ)) & ((1 << nchild[node]) - 1);
+            int m = box4(boxes + 24 * node, &r) & ((1 << nchild[node]) - 1);
             if (sp + 4 > stack_cap) return -1;
             const int64_t *ch = child + 4 * node;
             while (m) {
@@ -139,62 +243,78 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
             }
             continue;
         }
-        /* a leaf (~binary node index): bvh.collect_hits' disk test, four slots at a time */
-        const int64_t leaf = ~node, s0 = start[leaf], s1 = s0 + count[leaf];
-        /* the leaf's disk indices, which step 2 reads for the hits: fetched while the leaf is tested */
-        _mm_prefetch((const char *)(disk_index + s0), _MM_HINT_T0);
-        _mm_prefetch((const char *)(disk_index + s1 - 1), _MM_HINT_T0);
-        for (int64_t s = s0; s < s1; s += 4) {
-            const __m256d cx = _mm256_loadu_pd(CX + s), cy = _mm256_loadu_pd(CY + s), cz = _mm256_loadu_pd(CZ + s);
-            const __m256d nx = _mm256_loadu_pd(NX + s), ny = _mm256_loadu_pd(NY + s), nz = _mm256_loadu_pd(NZ + s);
-            const __m256d hx = _mm256_sub_pd(cx, vox), hy = _mm256_sub_pd(cy, voy), hz = _mm256_sub_pd(cz, voz);
-            const __m256d denom = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, nx), _mm256_mul_pd(vwy, ny)),
-                                                _mm256_mul_pd(vwz, nz));
-            const __m256d num = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny)),
-                                              _mm256_mul_pd(hz, nz));
-            const __m256d t = _mm256_div_pd(num, denom);
-            __m256d ok = _mm256_and_pd(_mm256_cmp_pd(t, vtmin, _CMP_GT_OQ), _mm256_cmp_pd(t, vtmax, _CMP_LT_OQ));
-            ok = _mm256_and_pd(ok, _mm256_cmp_pd(denom, vzero, _CMP_NEQ_UQ));
-            const __m256d qx = _mm256_sub_pd(_mm256_add_pd(vox, _mm256_mul_pd(t, vwx)), cx);
-            const __m256d qy = _mm256_sub_pd(_mm256_add_pd(voy, _mm256_mul_pd(t, vwy)), cy);
-            const __m256d qz = _mm256_sub_pd(_mm256_add_pd(voz, _mm256_mul_pd(t, vwz)), cz);
-            const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, qx), _mm256_mul_pd(qy, qy)),
-                                             _mm256_mul_pd(qz, qz));
-            /* not (d2 > R^2 MISS_D2_FACTOR): a NaN d2 passes here and fails f < 1 below, as in numba */
-            ok = _mm256_andnot_pd(_mm256_cmp_pd(d2, _mm256_loadu_pd(R2 + s), _CMP_GT_OQ), ok);
-            int m = _mm256_movemask_pd(ok);
-            if (s1 - s < 4) m &= (1 << (s1 - s)) - 1;
-            if (!m) continue;
-#if RECORD_COMPRESSED
-            if (n + 4 <= cap) { /* room for four whole lanes: record the group without a branch per hit */
-                n = record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, RR, n, slot_out, t_out, f_out, dist_out,
-                            z_out, back_out);
+        n = leaf_hits(&d, &r, ~node, n, &o); /* a leaf (~binary node index) */
+    }
+    return n;
+}
+
+/* ------------------------------------------------------------------------------------------------------------
+ * Step 1 for a batch of rays that lie close together (README, Method M13, "leaf lists"): disk_leaves lists, once
+ * for the batch, every leaf whose box overlaps a box holding all the batch's segments; then each ray's step 1 is
+ * leaf_scan, its slab test on those leaves' boxes four at a time (no stack, no inner nodes) and the disk test on
+ * the leaves it meets. A leaf the walk reaches has a box the segment meets, so it is in the list (the batch box is
+ * padded far beyond the slab test's rounding); a leaf whose own box test passes has ancestors whose tests pass (the
+ * test is monotone in the box). So the scan tests the very leaves the walk tests, with the same operations: the
+ * same hits, in another order, which step 2's sort removes.
+ * ------------------------------------------------------------------------------------------------------------ */
+
+/* The leaves whose boxes overlap box [6] (lo x, y, z, hi x, y, z) into the list io[IO_LIST_BOX] (groups of four
+ * lanes, as a node's boxes) and io[IO_LIST_LEAF] (binary leaf indices); returns their number, which it also
+ * stores in io[IO_LIST_N], or -1 (stored too) if they exceed io[IO_LIST_CAP] or the stack would overflow. */
+int64_t disk_leaves(const int64_t *tree, const double *box, int64_t *io) {
+    const double *boxes = (const double *)tree[WALK_BOXES];
+    const int64_t *child = (const int64_t *)tree[WALK_CHILD], *nchild = (const int64_t *)tree[WALK_NCHILD];
+    int64_t *stack = (int64_t *)io[IO_STACK], *leaf_out = (int64_t *)io[IO_LIST_LEAF];
+    double *box_out = (double *)io[IO_LIST_BOX];
+    const int64_t stack_cap = io[IO_STACK_CAP], cap = io[IO_LIST_CAP];
+    __m256d lo[3], hi[3];
+    for (int a = 0; a < 3; a++) lo[a] = _mm256_set1_pd(box[a]), hi[a] = _mm256_set1_pd(box[3 + a]);
+    int64_t n = 0, sp = 0;
+    if (tree[WALK_NODES] > 0) stack[sp++] = 0;
+    while (sp > 0) {
+        const int64_t node = stack[--sp];
+        const double *B = boxes + 24 * node;
+        __m256d ok = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        for (int a = 0; a < 3; a++) { /* child lo <= box hi and child hi >= box lo on every axis */
+            ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_loadu_pd(B + 4 * a), hi[a], _CMP_LE_OQ));
+            ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_loadu_pd(B + 12 + 4 * a), lo[a], _CMP_GE_OQ));
+        }
+        int m = _mm256_movemask_pd(ok) & ((1 << nchild[node]) - 1);
+        if (sp + 4 > stack_cap) return io[IO_LIST_N] = -1;
+        const int64_t *ch = child + 4 * node;
+        while (m) {
+            const int i = __builtin_ctz(m);
+            m &= m - 1;
+            if (ch[i] >= 0) {
+                stack[sp++] = ch[i];
                 continue;
             }
-#endif
-            double tl[4], d2l[4], numl[4], hxl[4], hyl[4], hzl[4];
-            _mm256_storeu_pd(tl, t);
-            _mm256_storeu_pd(d2l, d2);
-            _mm256_storeu_pd(numl, num);
-            _mm256_storeu_pd(hxl, hx);
-            _mm256_storeu_pd(hyl, hy);
-            _mm256_storeu_pd(hzl, hz);
-            while (m) {
-                const int i = __builtin_ctz(m);
-                m &= m - 1;
-                const double dist = sqrt(d2l[i]), f = dist / RR[s + i];
-                if (f < 1.0) {
-                    if (n < cap) {
-                        slot_out[n] = s + i;
-                        t_out[n] = tl[i];
-                        f_out[n] = f;
-                        dist_out[n] = dist;
-                        z_out[n] = wx * hxl[i] + wy * hyl[i] + wz * hzl[i];
-                        back_out[n] = numl[i] >= 0.0;
-                    }
-                    n++;
-                }
-            }
+            if (n == cap) return io[IO_LIST_N] = -1;
+            double *L = box_out + 24 * (n / 4) + n % 4;
+            for (int c = 0; c < 6; c++) L[4 * c] = B[4 * c + i]; /* the leaf's lanes of lo x .. hi z */
+            leaf_out[n++] = ~ch[i];
+        }
+    }
+    return io[IO_LIST_N] = n;
+}
+
+/* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment */
+static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tree, const double *ray,
+                                                                const int64_t *io) {
+    const double *list_box = (const double *)io[IO_LIST_BOX];
+    const int64_t *list_leaf = (const int64_t *)io[IO_LIST_LEAF], n_list = io[IO_LIST_N];
+    if (n_list < 0) return walk4(tree, ray, io); /* no list (it overflowed): the walk */
+    const Slots d = slots_of(tree);
+    const Hits o = hits_of(io);
+    const RayLanes r = ray_lanes(ray);
+    int64_t n = 0;
+    for (int64_t g = 0; g < n_list; g += 4) {
+        int m = box4(list_box + 6 * g, &r);
+        if (n_list - g < 4) m &= (1 << (n_list - g)) - 1;
+        while (m) {
+            const int i = __builtin_ctz(m);
+            m &= m - 1;
+            n = leaf_hits(&d, &r, list_leaf[g + i], n, &o);
         }
     }
     return n;
@@ -446,22 +566,31 @@ static int64_t *cleared_result(const int64_t *io) {
     return res;
 }
 
+/* Steps 2-5 after step 1 found n hits (stored up to io[IO_CAP]; n < 0: the walk refused the ray); returns n */
+static int64_t query_steps(const double *ray, const int64_t *tree, const int64_t *io, int64_t *res, int64_t n) {
+    if (n < 0 || n > io[IO_CAP]) return n;
+    const int64_t nk = sorted_hits(tree, io, n);
+    res[R_KEPT] = nk;
+    select_surface(io, ray, nk, res, (double *)io[IO_TOTAL]);
+    return n;
+}
+
 /* Steps 1-5 of the disk query for one ray: the walk, then sorted_hits and select_surface.
  *
  * io is the query buffer's record (disk_query.query_buffer): the hit buffer's fields, then the step-2 arrays
  * (sd, sback, sid and the sort's scratch), the arcs scratch [2, SMALL_LIMIT - 1], the constants, the
- * result [R_FIELDS] (int64) and the total [1] (double). Returns the walk's answer: the number of
- * hits (nothing else computed if it exceeds io[IO_CAP]) or -1 (the caller runs the numba twin).
+ * result [R_FIELDS] (int64) and the total [1] (double), then the leaf list of disk_leaves. Returns the walk's
+ * answer: the number of hits (nothing else computed if it exceeds io[IO_CAP]) or -1 (the caller runs the numba twin).
  */
 int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
     int64_t *res = cleared_result(io);
-    double *total = (double *)io[IO_TOTAL];
-    const int64_t n = walk4(tree, ray, io);
-    if (n < 0 || n > io[IO_CAP]) return n;
-    const int64_t nk = sorted_hits(tree, io, n);
-    res[R_KEPT] = nk;
-    select_surface(io, ray, nk, res, total);
-    return n;
+    return query_steps(ray, tree, io, res, walk4(tree, ray, io));
+}
+
+/* disk_query4 with step 1 by leaf_scan of the list disk_leaves made last (its box must hold this ray's segment) */
+int64_t disk_query4_scan(const int64_t *tree, const double *ray, const int64_t *io) {
+    int64_t *res = cleared_result(io);
+    return query_steps(ray, tree, io, res, leaf_scan(tree, ray, io));
 }
 
 /* Steps 3-5 alone on the nk = *kept hits already in the query buffer's sd and sback (results as disk_query4's):
