@@ -42,7 +42,6 @@ from numba import njit, prange
 from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from ..work_queue import new_counter, take
-from .bvh import CHUNK
 from .disk_query import HIT_CAP, LIST_RAYS, batch_box, leaf_list, query_buffer, query_ray
 from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
@@ -264,8 +263,11 @@ def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     return idx[:m][morton_order(pts[:m], bits)]
 
 
-#: rays ahead in the coherent order whose rows :func:`query_rays` prefetches
+#: rays ahead in the coherent order whose rows :func:`query_rays` prefetches where rays walk the tree; with leaf
+#: lists it fetches the next batch's rows, which :func:`~.disk_query.batch_box` reads all before the batch's first query
 PREFETCH_AHEAD = 8
+#: batches per work item of :func:`query_rays` (only an item's first batch finds its rows not fetched ahead)
+QUERY_BATCHES = 8
 
 
 @njit(cache=True, inline="always")
@@ -297,8 +299,9 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     :func:`~.disk_query.leaf_list` for step 1 (0: each ray walks the tree); the answers are the same either way.
     """
     Q, E = order.shape[0], ent_disk.shape[1]
-    n_chunks, counter = (Q + CHUNK - 1) // CHUNK, new_counter()
-    batch = list_rays if list_rays > 0 else CHUNK
+    batch = list_rays if list_rays > 0 else PREFETCH_AHEAD
+    item = QUERY_BATCHES * batch  # rays per work item
+    n_items, counter = (Q + item - 1) // item, new_counter()
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
@@ -306,16 +309,19 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
         counters = np.zeros(NUM_COUNTERS, np.int64)
         while True:
             c = take(counter)
-            if c >= n_chunks:
+            if c >= n_items:
                 break
-            for i0 in range(c * CHUNK, min(Q, (c + 1) * CHUNK), batch):
-                i1 = min(Q, (c + 1) * CHUNK, i0 + batch)
+            end = min(Q, (c + 1) * item)
+            for i in range(c * item, min(end, c * item + batch)):  # the first batch's rows, all misses at once
+                _prefetch_rows(order[i], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
+            for i0 in range(c * item, end, batch):
+                i1 = min(end, i0 + batch)
                 scan = list_rays > 0 and batch_box(orig, dirs, band, order, i0, i1, buf.box) and leaf_list(bvh, buf)
                 for i in range(i0, i1):
                     # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that
-                    # passes the scratch cost 10 % of the query)
-                    if i + PREFETCH_AHEAD < Q:
-                        _prefetch_rows(order[i + PREFETCH_AHEAD], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
+                    # passes the scratch cost 10 % of the query); the next batch's rows are fetched meanwhile
+                    if i + batch < end:
+                        _prefetch_rows(order[i + batch], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
                     r = order[i]
                     ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
                     nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
