@@ -23,8 +23,8 @@ from reuse_torch.native import call_kernel
 from reuse_torch.reuse.bvh import (STACK, DiskBVH, build_disk_bvh, collect_hits, hit_buffer, ray_record,
                                    refit_disk_bvh, without_native_walk)
 from reuse_torch.reuse.disk_query import query_disks
-from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_DISK_INDEX, WALK_FN,
-                                        WALK_NCHILD, WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
+from reuse_torch.reuse.wide_bvh import (IO_STACK_CAP, SOA_PAD, WALK_BOXES, WALK_CHILD, WALK_COUNT, WALK_DISK_INDEX,
+                                        WALK_FN, WALK_NCHILD, WALK_NODES, WALK_SOA, WALK_START, WIDTH, _views)
 
 from .oracles import query_disks_bruteforce
 from .synthetic import cornell_like_samples, cosine_directions
@@ -97,7 +97,7 @@ def test_collapse_keeps_every_leaf_once_with_its_binary_box():
     h, n, r, _ = random_disks(3, m=3000, r_lo=0.002, r_hi=0.03)
     bvh = build_disk_bvh(h, n, r)
     n4 = int(bvh.walk[WALK_NODES])
-    boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + WIDTH)
+    boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + SOA_PAD)
     assert ((nchild >= 2) & (nchild <= WIDTH)).all()
     assert nchild.mean() > 3, "the collapse should fill most wide nodes (only pairs of leaves stay 2 wide)"
     leaves = []
@@ -249,7 +249,7 @@ def test_copies_and_pickles_get_their_own_walk_record():
 def assert_record_points_into(bvh):
     """Every pointer of the walk record refers to this tree's own arrays."""
     n4 = int(bvh.walk[WALK_NODES])
-    boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + WIDTH)
+    boxes, child, nchild, soa = _views(bvh.wide, n4, bvh.num_disks + SOA_PAD)
     assert bvh.walk[WALK_START] == bvh.start.ctypes.data and bvh.walk[WALK_COUNT] == bvh.count.ctypes.data
     assert bvh.walk[WALK_DISK_INDEX] == bvh.disk_index.ctypes.data
     for field, arr in ((WALK_BOXES, boxes), (WALK_CHILD, child), (WALK_NCHILD, nchild), (WALK_SOA, soa)):

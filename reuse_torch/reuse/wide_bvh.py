@@ -19,7 +19,7 @@ alive (field ``wide``), with its record of pointers in field ``walk``
 - child [N4, 4] int64: an inner child's wide node, or ~b for binary leaf b;
 - nchild [N4] int64: children in use (lanes beyond are ignored);
 - soa [8, M + 4] float64: per slot centre x, y, z, normal x, y, z,
-  R^2 (1 + 1e-9), R (structure of arrays for four-at-a-time loads; 4 slots of padding).
+  R^2 (1 + 1e-9), R (structure of arrays for four- or eight-at-a-time loads; SOA_PAD slots of padding).
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ from ..native import kernel_address
 WIDTH = 4
 #: rows of the per-slot table (see the module docstring)
 SOA_ROWS = 8
+#: zero slots after the last disk in each row: a leaf's last group of eight (AVX-512) may read past it
+SOA_PAD = 8
 #: the tree record's fields, in native/disk_walk.c's order
 (WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WALK_SOA, WALK_STRIDE, WALK_NODES,
  WALK_QUERY_FN, WALK_DISK_INDEX, WALK_LEAVES_FN, WALK_SCAN_FN) = range(13)
@@ -126,7 +128,7 @@ def widen(node_lo, node_hi, left, right, start, count, centres, normals, radii, 
     if left.shape[0] == 0:
         return np.zeros(0, np.uint8), walk
     inner = max(1, int((left >= 0).sum()))
-    stride = m + WIDTH
+    stride = m + SOA_PAD
     scratch = (np.empty((inner, 24)), np.empty((inner, WIDTH), np.int64), np.empty(inner, np.int64))
     n4 = int(_collapse(node_lo, node_hi, left, right, *scratch))
     wide = np.empty(n4 * (24 + WIDTH + 1) * 8 + SOA_ROWS * stride * 8, np.uint8)

@@ -12,7 +12,8 @@
  * (depth, disk index).
  *
  * Where the compiler targets AVX-512 (VL and BMI2), record4 stores a leaf group's hits by lane compression instead
- * of one at a time (see there); disk_walk_compressed tells which build this is.
+ * of one at a time (see there), and a leaf's disks are tested eight at a time (group8_hits); disk_walk_compressed
+ * tells which build this is.
  *
  * disk_query4 is steps 1-5 for one ray: the walk, then the C twins of the numba steps 2-5
  * (reuse_torch.reuse.surface_select), see below; disk_select4 runs steps 3-5 alone (for tests).
@@ -149,70 +150,130 @@ static inline __attribute__((always_inline)) Hits hits_of(const int64_t *io) {
     return h;
 }
 
-/* bvh.collect_hits' disk test on binary leaf b's slots, four at a time: its hits stored from position n on
- * (counted beyond the buffer's capacity, stored up to it); returns n after them */
+/* bvh.collect_hits' disk test on slots s .. s + 3 (those below s1): their hits stored from position n on (counted
+ * beyond the buffer's capacity, stored up to it); returns n after them */
+static inline __attribute__((always_inline)) int64_t group4_hits(const Slots *d, const RayLanes *r, int64_t s,
+                                                                  int64_t s1, int64_t n, const Hits *o) {
+    const __m256d vox = r->vox, voy = r->voy, voz = r->voz, vwx = r->vwx, vwy = r->vwy, vwz = r->vwz;
+    const __m256d vzero = _mm256_setzero_pd();
+    const __m256d cx = _mm256_loadu_pd(d->CX + s), cy = _mm256_loadu_pd(d->CY + s), cz = _mm256_loadu_pd(d->CZ + s);
+    const __m256d nx = _mm256_loadu_pd(d->NX + s), ny = _mm256_loadu_pd(d->NY + s), nz = _mm256_loadu_pd(d->NZ + s);
+    const __m256d hx = _mm256_sub_pd(cx, vox), hy = _mm256_sub_pd(cy, voy), hz = _mm256_sub_pd(cz, voz);
+    const __m256d denom = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, nx), _mm256_mul_pd(vwy, ny)),
+                                        _mm256_mul_pd(vwz, nz));
+    const __m256d num = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny)),
+                                      _mm256_mul_pd(hz, nz));
+    const __m256d t = _mm256_div_pd(num, denom);
+    __m256d ok = _mm256_and_pd(_mm256_cmp_pd(t, r->vtmin, _CMP_GT_OQ), _mm256_cmp_pd(t, r->vtmax, _CMP_LT_OQ));
+    ok = _mm256_and_pd(ok, _mm256_cmp_pd(denom, vzero, _CMP_NEQ_UQ));
+    const __m256d qx = _mm256_sub_pd(_mm256_add_pd(vox, _mm256_mul_pd(t, vwx)), cx);
+    const __m256d qy = _mm256_sub_pd(_mm256_add_pd(voy, _mm256_mul_pd(t, vwy)), cy);
+    const __m256d qz = _mm256_sub_pd(_mm256_add_pd(voz, _mm256_mul_pd(t, vwz)), cz);
+    const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, qx), _mm256_mul_pd(qy, qy)),
+                                     _mm256_mul_pd(qz, qz));
+    /* not (d2 > R^2 MISS_D2_FACTOR): a NaN d2 passes here and fails f < 1 below, as in numba */
+    ok = _mm256_andnot_pd(_mm256_cmp_pd(d2, _mm256_loadu_pd(d->R2 + s), _CMP_GT_OQ), ok);
+    int m = _mm256_movemask_pd(ok);
+    if (s1 - s < 4) m &= (1 << (s1 - s)) - 1;
+    if (!m) return n;
+#if RECORD_COMPRESSED
+    if (n + 4 <= o->cap) /* room for four whole lanes: record the group without a branch per hit */
+        return record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, d->RR, n, o->slot, o->t, o->f, o->dist, o->z,
+                       o->back);
+#endif
+    double tl[4], d2l[4], numl[4], hxl[4], hyl[4], hzl[4];
+    _mm256_storeu_pd(tl, t);
+    _mm256_storeu_pd(d2l, d2);
+    _mm256_storeu_pd(numl, num);
+    _mm256_storeu_pd(hxl, hx);
+    _mm256_storeu_pd(hyl, hy);
+    _mm256_storeu_pd(hzl, hz);
+    while (m) {
+        const int i = __builtin_ctz(m);
+        m &= m - 1;
+        const double dist = sqrt(d2l[i]), f = dist / d->RR[s + i];
+        if (f < 1.0) {
+            if (n < o->cap) {
+                o->slot[n] = s + i;
+                o->t[n] = tl[i];
+                o->f[n] = f;
+                o->dist[n] = dist;
+                o->z[n] = r->wx * hxl[i] + r->wy * hyl[i] + r->wz * hzl[i];
+                o->back[n] = numl[i] >= 0.0;
+            }
+            n++;
+        }
+    }
+    return n;
+}
+
+#if RECORD_COMPRESSED
+/* group4_hits on slots s .. s + 7 at once, in 512-bit lanes, where eight slots are free in the buffer (else as two
+ * groups of four): the same operations lane by lane, and compression keeps the lanes' order, so the same hits in
+ * the same order. Fewer, longer groups mean half the loop's branches on whether a group hit (README, Method M13). */
+static inline __attribute__((always_inline)) int64_t group8_hits(const Slots *d, const RayLanes *r, int64_t s,
+                                                                  int64_t s1, int64_t n, const Hits *o) {
+    if (n + 8 > o->cap) {
+        n = group4_hits(d, r, s, s1, n, o);
+        return s + 4 < s1 ? group4_hits(d, r, s + 4, s1, n, o) : n;
+    }
+    const __m512d vox = _mm512_broadcastsd_pd(_mm256_castpd256_pd128(r->vox));
+    const __m512d voy = _mm512_broadcastsd_pd(_mm256_castpd256_pd128(r->voy));
+    const __m512d voz = _mm512_broadcastsd_pd(_mm256_castpd256_pd128(r->voz));
+    const __m512d vwx = _mm512_set1_pd(r->wx), vwy = _mm512_set1_pd(r->wy), vwz = _mm512_set1_pd(r->wz);
+    const __m512d vtmin = _mm512_broadcastsd_pd(_mm256_castpd256_pd128(r->vtmin));
+    const __m512d vtmax = _mm512_broadcastsd_pd(_mm256_castpd256_pd128(r->vtmax));
+    const __m512d vzero = _mm512_setzero_pd();
+    const __m512d cx = _mm512_loadu_pd(d->CX + s), cy = _mm512_loadu_pd(d->CY + s), cz = _mm512_loadu_pd(d->CZ + s);
+    const __m512d nx = _mm512_loadu_pd(d->NX + s), ny = _mm512_loadu_pd(d->NY + s), nz = _mm512_loadu_pd(d->NZ + s);
+    const __m512d hx = _mm512_sub_pd(cx, vox), hy = _mm512_sub_pd(cy, voy), hz = _mm512_sub_pd(cz, voz);
+    const __m512d denom = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vwx, nx), _mm512_mul_pd(vwy, ny)),
+                                        _mm512_mul_pd(vwz, nz));
+    const __m512d num = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(hx, nx), _mm512_mul_pd(hy, ny)),
+                                      _mm512_mul_pd(hz, nz));
+    const __m512d t = _mm512_div_pd(num, denom);
+    __mmask8 ok = _mm512_cmp_pd_mask(t, vtmin, _CMP_GT_OQ) & _mm512_cmp_pd_mask(t, vtmax, _CMP_LT_OQ) &
+                  _mm512_cmp_pd_mask(denom, vzero, _CMP_NEQ_UQ);
+    const __m512d qx = _mm512_sub_pd(_mm512_add_pd(vox, _mm512_mul_pd(t, vwx)), cx);
+    const __m512d qy = _mm512_sub_pd(_mm512_add_pd(voy, _mm512_mul_pd(t, vwy)), cy);
+    const __m512d qz = _mm512_sub_pd(_mm512_add_pd(voz, _mm512_mul_pd(t, vwz)), cz);
+    const __m512d d2 = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(qx, qx), _mm512_mul_pd(qy, qy)),
+                                     _mm512_mul_pd(qz, qz));
+    ok &= (__mmask8)~_mm512_cmp_pd_mask(d2, _mm512_loadu_pd(d->R2 + s), _CMP_GT_OQ); /* a NaN d2 passes, as above */
+    if (s1 - s < 8) ok &= (__mmask8)((1u << (s1 - s)) - 1);
+    if (!ok) return n;
+    const __m512d dist = _mm512_sqrt_pd(d2), f = _mm512_div_pd(dist, _mm512_loadu_pd(d->RR + s));
+    const __mmask8 k = ok & _mm512_cmp_pd_mask(f, _mm512_set1_pd(1.0), _CMP_LT_OQ);
+    if (!k) return n;
+    const __m512d z = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vwx, hx), _mm512_mul_pd(vwy, hy)),
+                                    _mm512_mul_pd(vwz, hz));
+    const __m512i slot = _mm512_add_epi64(_mm512_set1_epi64(s), _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7));
+    _mm512_storeu_si512((void *)(o->slot + n), _mm512_maskz_compress_epi64(k, slot));
+    _mm512_storeu_pd(o->t + n, _mm512_maskz_compress_pd(k, t));
+    _mm512_storeu_pd(o->f + n, _mm512_maskz_compress_pd(k, f));
+    _mm512_storeu_pd(o->dist + n, _mm512_maskz_compress_pd(k, dist));
+    _mm512_storeu_pd(o->z + n, _mm512_maskz_compress_pd(k, z));
+    /* back = num >= 0 for the kept lanes, one byte each (the eight bytes are in the buffer: n + 8 <= cap) */
+    const uint64_t back = _pext_u64(_mm512_cmp_pd_mask(num, vzero, _CMP_GE_OQ), k);
+    const uint64_t bytes = _pdep_u64(back, 0x0101010101010101ull);
+    __builtin_memcpy(o->back + n, &bytes, 8);
+    return n + __builtin_popcount(k);
+}
+#define LEAF_GROUP 8
+#define GROUP_HITS group8_hits
+#else
+#define LEAF_GROUP 4
+#define GROUP_HITS group4_hits
+#endif
+
+/* the disk test on binary leaf b's slots, a group at a time (four slots, or eight with AVX-512) */
 static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
                                                                 int64_t n, const Hits *o) {
     const int64_t s0 = d->start[b], s1 = s0 + d->count[b];
-    const __m256d vox = r->vox, voy = r->voy, voz = r->voz, vwx = r->vwx, vwy = r->vwy, vwz = r->vwz;
-    const __m256d vzero = _mm256_setzero_pd();
     /* the leaf's disk indices, which step 2 reads for the hits: fetched while the leaf is tested */
     _mm_prefetch((const char *)(d->disk_index + s0), _MM_HINT_T0);
     _mm_prefetch((const char *)(d->disk_index + s1 - 1), _MM_HINT_T0);
-    for (int64_t s = s0; s < s1; s += 4) {
-        const __m256d cx = _mm256_loadu_pd(d->CX + s), cy = _mm256_loadu_pd(d->CY + s);
-        const __m256d cz = _mm256_loadu_pd(d->CZ + s);
-        const __m256d nx = _mm256_loadu_pd(d->NX + s), ny = _mm256_loadu_pd(d->NY + s);
-        const __m256d nz = _mm256_loadu_pd(d->NZ + s);
-        const __m256d hx = _mm256_sub_pd(cx, vox), hy = _mm256_sub_pd(cy, voy), hz = _mm256_sub_pd(cz, voz);
-        const __m256d denom = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(vwx, nx), _mm256_mul_pd(vwy, ny)),
-                                            _mm256_mul_pd(vwz, nz));
-        const __m256d num = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(hx, nx), _mm256_mul_pd(hy, ny)),
-                                          _mm256_mul_pd(hz, nz));
-        const __m256d t = _mm256_div_pd(num, denom);
-        __m256d ok = _mm256_and_pd(_mm256_cmp_pd(t, r->vtmin, _CMP_GT_OQ), _mm256_cmp_pd(t, r->vtmax, _CMP_LT_OQ));
-        ok = _mm256_and_pd(ok, _mm256_cmp_pd(denom, vzero, _CMP_NEQ_UQ));
-        const __m256d qx = _mm256_sub_pd(_mm256_add_pd(vox, _mm256_mul_pd(t, vwx)), cx);
-        const __m256d qy = _mm256_sub_pd(_mm256_add_pd(voy, _mm256_mul_pd(t, vwy)), cy);
-        const __m256d qz = _mm256_sub_pd(_mm256_add_pd(voz, _mm256_mul_pd(t, vwz)), cz);
-        const __m256d d2 = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(qx, qx), _mm256_mul_pd(qy, qy)),
-                                         _mm256_mul_pd(qz, qz));
-        /* not (d2 > R^2 MISS_D2_FACTOR): a NaN d2 passes here and fails f < 1 below, as in numba */
-        ok = _mm256_andnot_pd(_mm256_cmp_pd(d2, _mm256_loadu_pd(d->R2 + s), _CMP_GT_OQ), ok);
-        int m = _mm256_movemask_pd(ok);
-        if (s1 - s < 4) m &= (1 << (s1 - s)) - 1;
-        if (!m) continue;
-#if RECORD_COMPRESSED
-        if (n + 4 <= o->cap) { /* room for four whole lanes: record the group without a branch per hit */
-            n = record4(m, s, t, d2, num, hx, hy, hz, vwx, vwy, vwz, d->RR, n, o->slot, o->t, o->f, o->dist, o->z,
-                        o->back);
-            continue;
-        }
-#endif
-        double tl[4], d2l[4], numl[4], hxl[4], hyl[4], hzl[4];
-        _mm256_storeu_pd(tl, t);
-        _mm256_storeu_pd(d2l, d2);
-        _mm256_storeu_pd(numl, num);
-        _mm256_storeu_pd(hxl, hx);
-        _mm256_storeu_pd(hyl, hy);
-        _mm256_storeu_pd(hzl, hz);
-        while (m) {
-            const int i = __builtin_ctz(m);
-            m &= m - 1;
-            const double dist = sqrt(d2l[i]), f = dist / d->RR[s + i];
-            if (f < 1.0) {
-                if (n < o->cap) {
-                    o->slot[n] = s + i;
-                    o->t[n] = tl[i];
-                    o->f[n] = f;
-                    o->dist[n] = dist;
-                    o->z[n] = r->wx * hxl[i] + r->wy * hyl[i] + r->wz * hzl[i];
-                    o->back[n] = numl[i] >= 0.0;
-                }
-                n++;
-            }
-        }
-    }
+    for (int64_t s = s0; s < s1; s += LEAF_GROUP) n = GROUP_HITS(d, r, s, s1, n, o);
     return n;
 }
 
