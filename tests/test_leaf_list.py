@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from numba import njit
 
-from reuse_torch.reuse.bvh import build_disk_bvh, without_native_walk
-from reuse_torch.reuse.disk_query import LIST_CAP, batch_box, leaf_list, query_buffer, query_ray
+from reuse_torch.reuse.bvh import build_disk_bvh, refit_disk_bvh, without_native_walk
+from reuse_torch.reuse.disk_query import HIT_CAP, LIST_CAP, LIST_RAYS, batch_box, leaf_list, query_buffer, query_ray
 from reuse_torch.reuse.pixel_fold import RAY_ENTRIES, coherent_order, query_rays
 from reuse_torch.reuse.surface_select import NUM_COUNTERS
 from reuse_torch.reuse.wide_bvh import IO_LIST_N
@@ -54,16 +54,19 @@ def overlapping_leaves(bvh, box):
 
 
 @needs_native
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_leaf_list_is_every_leaf_whose_box_overlaps_and_no_other(seed):
+@pytest.mark.parametrize("seed, refit", [(0, False), (1, True)])
+def test_a_leaf_list_is_every_leaf_whose_box_overlaps_and_no_other(seed, refit):
     h, n, r, rng = random_disks(seed, m=4000, r_lo=0.005, r_hi=0.03)
-    bvh = build_disk_bvh(h, n, r)
+    bvh = refit_disk_bvh(build_disk_bvh(h, n, 2 * r), r) if refit else build_disk_bvh(h, n, r)  # pass 2's tree
     c, e = rng.random((300, 3)), rng.uniform(0.0, 0.3, (300, 3))
     e[:20] = 0.0  # a point
     e[20:40, rng.integers(0, 3)] = 0.0  # flat boxes
     boxes = np.concatenate([c - e, c + e], axis=1)
     boxes[40:50] = [-1.0, -1.0, -1.0, 2.0, 2.0, 2.0]  # every leaf: more than a list holds
     boxes[50:60, :3] = boxes[50:60, 3:] = 5.0  # nothing
+    leaf = np.flatnonzero(bvh.left < 0)[rng.integers(0, (bvh.left < 0).sum(), 40)]
+    boxes[60:80] = np.concatenate([bvh.node_lo[leaf[:20]], bvh.node_hi[leaf[:20]]], 1)  # a leaf's own box
+    boxes[80:100, :3] = boxes[80:100, 3:] = bvh.node_hi[leaf[20:]]  # the corner of a leaf's box: touching counts
     n_list, leaves, list_boxes = leaf_lists(bvh, boxes)
     assert (bvh.left < 0).sum() > LIST_CAP and (n_list[40:50] == -1).all() and (n_list[50:60] == 0).all()
     for b in range(len(boxes)):
@@ -75,13 +78,28 @@ def test_a_leaf_list_is_every_leaf_whose_box_overlaps_and_no_other(seed):
         assert n_list[b] == len(want) and len(set(got)) == len(got) and set(got) == set(want)
         np.testing.assert_array_equal(list_boxes[b, : n_list[b]], np.concatenate([bvh.node_lo[got], bvh.node_hi[got]], 1))
     assert ((n_list > 8) & (n_list <= LIST_CAP)).sum() > 100
+    for b in range(60, 100):  # the leaf whose box it is, or touches, is listed
+        assert leaf[b - 60] in set(leaves[b, : n_list[b]])
 
 
-def _rows(bvh, orig, dirs, band, list_rays, entries=RAY_ENTRIES):
+@needs_native
+def test_a_tree_that_is_one_leaf_lists_it():
+    h, n, r, _ = random_disks(2, m=10)
+    bvh = build_disk_bvh(h, n, r)
+    assert (bvh.left < 0).sum() == 1
+    n_list, leaves, _ = leaf_lists(bvh, np.array([[0.2, 0.2, 0.2, 0.3, 0.3, 0.3], [5.0, 5.0, 5.0, 6.0, 6.0, 6.0]]))
+    assert list(n_list) == [1, 0] and leaves[0, 0] == 0
+
+
+def _rows(bvh, orig, dirs, band, list_rays, entries=RAY_ENTRIES, scanned=None):
+    """query_rays' rows (ent_disk, ent_w, ent_n, ray_hits) in the coherent order; ``scanned`` [1] gets how many
+    rays went through a list."""
     order = coherent_order(orig, dirs, band, np.ones(len(orig), np.bool_), 5)
     R = len(orig)
     rows = (np.zeros((R, entries), np.int32), np.zeros((R, entries)), np.zeros(R, np.int64), np.zeros(R, np.int64))
-    query_rays(bvh, orig, dirs, band, order, *rows, 2, list_rays)
+    n = query_rays(bvh, orig, dirs, band, order, *rows, 2, list_rays)
+    if scanned is not None:
+        scanned[0] = n
     return rows
 
 
@@ -111,27 +129,82 @@ def test_queries_through_leaf_lists_give_the_walks_rows_bit_for_bit(seed):
     h[snapped, 0] = np.round(h[snapped, 0] * 8) / 8
     bvh = build_disk_bvh(h, n, r)
     orig, dirs, band = scene_like_rays(rng, h, n, 8000)
-    walk = _rows(bvh, orig, dirs, band, 0)
-    assert (walk[3] > 0).mean() > 0.5 and (walk[2] > 0).sum() > 2000
+    scanned = np.zeros(1, np.int64)
+    walk = _rows(bvh, orig, dirs, band, 0, scanned=scanned)
+    assert scanned[0] == 0 and (walk[3] > 0).mean() > 0.5 and (walk[2] > 0).sum() > 2000
     for list_rays in (1, 7, 64, 500):
-        for a, b in zip(_rows(bvh, orig, dirs, band, list_rays), walk):
+        for a, b in zip(_rows(bvh, orig, dirs, band, list_rays, scanned=scanned), walk):
             np.testing.assert_array_equal(a, b)
-    for a, b in zip(_rows(without_native_walk(bvh), orig, dirs, band, 64), walk):  # the numba twins
+        # most batches listed their leaves (batches of 500 rays often overflow a list: they walk)
+        assert scanned[0] > (0.5 if list_rays <= 64 else 0.1) * len(orig), (list_rays, scanned[0])
+    for a, b in zip(_rows(without_native_walk(bvh), orig, dirs, band, 64, scanned=scanned), walk):  # numba twins
+        np.testing.assert_array_equal(a, b)
+    assert scanned[0] == 0
+
+
+@needs_native
+def test_listed_rays_whose_hits_overflow_the_buffer_give_the_walks_rows():
+    """A stack of 3000 nearly parallel disks, crossed by rays with short bands: the batches list all 190 or so
+    leaves, and many rays have more hits than the query buffer holds (re-run with a larger one, after which the
+    batch walks), many fewer."""
+    rng = np.random.default_rng(3)
+    m = 3000
+    h = np.column_stack([rng.uniform(0.4, 0.6, (m, 2)), rng.uniform(0.45, 0.55, m)])
+    n = unit(np.column_stack([rng.normal(0, 0.05, (m, 2)), np.ones(m)]))
+    bvh = build_disk_bvh(h, n, rng.uniform(0.02, 0.06, m))
+    orig = np.column_stack([rng.uniform(0.3, 0.7, (2000, 2)), np.zeros(2000)])
+    dirs = unit(np.column_stack([rng.normal(0, 0.05, (2000, 2)), np.ones(2000)]))
+    band = np.stack([np.full(2000, 0.3), rng.uniform(0.5, 0.7, 2000)], 1)
+    scanned = np.zeros(1, np.int64)
+    walk = _rows(bvh, orig, dirs, band, 0, entries=4)
+    rows = _rows(bvh, orig, dirs, band, LIST_RAYS, entries=4, scanned=scanned)
+    assert 0.1 < (walk[3] > HIT_CAP).mean() < 0.9
+    assert scanned[0] > 0.1 * len(orig)  # listed batches, each scanned up to its first overflowing ray
+    for a, b in zip(rows, walk):
         np.testing.assert_array_equal(a, b)
 
 
 @needs_native
-def test_leaf_lists_with_buffers_that_overflow_give_the_walks_rows():
-    """Rays with more hits than the query buffer (re-run with a larger one, after which the batch walks) and
-    batches with more leaves than a list holds (they walk)."""
+def test_batches_with_more_leaves_than_a_list_holds_walk():
     h, n, r, rng = random_disks(3, m=6000, r_lo=0.05, r_hi=0.3)
     bvh = build_disk_bvh(h, n, r)
     orig, dirs = random_rays(rng, 3000)
-    band = np.stack([np.full(3000, 1e-4), rng.uniform(0.01, 2.0, 3000)], 1)
-    walk = _rows(bvh, orig, dirs, band, 0, entries=4)
-    assert walk[3].max() > 256 and (walk[2] > 4).any()  # past HIT_CAP, and past the rows the fold re-queries
-    for a, b in zip(_rows(bvh, orig, dirs, band, 64, entries=4), walk):
+    band = np.stack([np.full(3000, 1e-4), rng.uniform(1.0, 2.0, 3000)], 1)
+    scanned = np.zeros(1, np.int64)
+    walk = _rows(bvh, orig, dirs, band, 0)
+    for a, b in zip(_rows(bvh, orig, dirs, band, 64, scanned=scanned), walk):
         np.testing.assert_array_equal(a, b)
+    assert scanned[0] < 0.1 * len(orig)
+
+
+@njit
+def _scan_with_list_of(bvh, list_bvh, box, x, w, tmin, tmax):
+    """query_ray with scan after a leaf list of ``list_bvh`` for ``box`` [6], and with the walk: (hits, kept, lo,
+    hi) of both per ray, and whether the list was made."""
+    out = np.empty((x.shape[0], 8), np.int64)
+    buf, counters = query_buffer(64), np.zeros(NUM_COUNTERS, np.int64)
+    buf.box[:] = box
+    listed = leaf_list(list_bvh, buf)
+    for i in range(x.shape[0]):
+        a = query_ray(bvh, x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1], w[i, 2], tmin, tmax, buf, counters, True)
+        b = query_ray(bvh, x[i, 0], x[i, 1], x[i, 2], w[i, 0], w[i, 1], w[i, 2], tmin, tmax, buf, counters)
+        out[i, :4], out[i, 4:] = a[:4], b[:4]
+    return out, listed
+
+
+@needs_native
+def test_a_list_for_another_box_or_tree_is_not_used():
+    """The scan checks that the list's box holds the ray's segment and that it was made for this tree; else it
+    walks. Rays far outside the list's box, and a list of another tree, give the walk's answers."""
+    h, n, r, rng = random_disks(4, m=2000, r_lo=0.01, r_hi=0.08)
+    bvh, other = build_disk_bvh(h, n, r), build_disk_bvh(*random_disks(5, m=1000, r_lo=0.01, r_hi=0.08)[:3])
+    x, w = random_rays(rng, 500)
+    small = np.array([0.0, 0.0, 0.0, 0.05, 0.05, 0.05])
+    for list_bvh, box in ((bvh, small), (other, np.array([-1.0, -1.0, -1.0, 2.0, 2.0, 2.0]))):
+        out, listed = _scan_with_list_of(bvh, list_bvh, box, x, w, 1e-4, 0.5)
+        assert listed
+        np.testing.assert_array_equal(out[:, :4], out[:, 4:])
+        assert (out[:, 0] > 0).mean() > 0.3
 
 
 @njit

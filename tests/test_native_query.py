@@ -37,6 +37,7 @@ from reuse_torch.tracer import Tracer
 
 from .synthetic import cornell_like_samples, cosine_directions
 from .test_disk_query import axis_aligned, open_or_short_bands, random_disks, random_rays
+from .test_leaf_list import _rows, scene_like_rays
 from .test_wide_bvh import kernel_answers, needs_native
 
 
@@ -144,6 +145,13 @@ def test_the_kernel_built_without_avx512_gives_the_same_answers(tmp_path):
         ints = assert_same_answers(plain, x, w, 1e-4, tmax, cap=cap)[0]
         assert np.array_equal(assert_same_answers(default, x, w, 1e-4, tmax, cap=cap)[0], ints)
     assert (ints[:, 0] > 6).any() and (ints[:, 0] > 0).mean() > 0.5
+    orig, dirs, band = scene_like_rays(rng, h, n, 3000)  # and the leaf lists' kernels of both builds
+    scanned = np.zeros(1, np.int64)
+    walk = _rows(default, orig, dirs, band, 0)
+    for tree in (plain, default):
+        for a, b in zip(_rows(tree, orig, dirs, band, 64, scanned=scanned), walk):
+            np.testing.assert_array_equal(a, b)
+        assert scanned[0] > 0.5 * len(orig)
 
 
 @needs_native

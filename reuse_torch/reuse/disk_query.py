@@ -74,17 +74,18 @@ from .bvh import (BATCH_RAYS, CHUNK, DiskBVH, HitBuffer, collect_hits, collect_h
 from .surface_select import (_PLANE_SLACK, _TWO_PI, CONFLICT_EPS, CULLED, HITS, HULL_SHRINK, MERGED, NUM_COUNTERS,
                              SMALL_ACCEPTED, SMALL_SURFACE_LIMIT, ZERO_WEIGHT, _F, _select_surface, _sorted_hits)
 from .wide_bvh import (IO_ARCS, IO_CONST, IO_FIELDS, IO_KPOS, IO_KZ, IO_LIST_BOX, IO_LIST_CAP, IO_LIST_LEAF,
-                       IO_LIST_N, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD, IO_SID, IO_TOTAL, WALK_LEAVES_FN,
-                       WALK_QUERY_FN, WALK_SCAN_FN)
+                       IO_LIST_N, IO_LIST_OF, IO_LIST_TREE, IO_QUERY_FIELDS, IO_RESULT, IO_SBACK, IO_SD, IO_SID,
+                       IO_TOTAL, WALK_LEAVES_FN, WALK_QUERY_FN, WALK_SCAN_FN)
 
 HIT_CAP = 256
 OUT_CAP = 32
 #: rays per batch of :func:`leaf_list`: consecutive rays of the coherent order share one list of leaves
 #: (README, Method M13, "leaf lists"; 16 to 128 are within 5 % of each other on a captured block, 64 the fastest)
 LIST_RAYS = 64
-#: leaves a list holds; a batch whose box overlaps more runs the walk (at 256x256, M_p = 4 a batch of 32 rays
-#: lists 37 leaves on average, 1 % of batches more than 150)
+#: leaves a list holds (a multiple of 4: the list's boxes are rows of four lanes); a batch whose box overlaps more
+#: walks (at 256x256, M_p = 4 a batch of 64 rays lists 44 leaves on average, 1 % of batches more than 170)
 LIST_CAP = 256
+assert LIST_CAP % 4 == 0
 #: the batch box's padding relative to the size of its coordinates: the slab test's rounding moves a segment by
 #: a few units in the last place (2^-52 relative), so a leaf whose box test passes overlaps the padded box
 LIST_PAD = 1e-6
@@ -159,7 +160,8 @@ class QueryBuffer(NamedTuple):
     total: np.ndarray
     list_box: np.ndarray  # [LIST_CAP / 4, 24]: the leaf list's boxes, four lanes per row as a wide node's
     list_leaf: np.ndarray  # [LIST_CAP] int64: its binary leaves
-    box: np.ndarray  # [6]: the box it was made for (lo x, y, z, hi x, y, z), the kernel's argument
+    list_of: np.ndarray  # [6]: the box it was made for (lo x, y, z, hi x, y, z), kept by the kernel
+    box: np.ndarray  # [6]: the box the next list is made for (:func:`batch_box` writes it), the kernel's argument
     io: np.ndarray  # [IO_QUERY_FIELDS] int64
 
 
@@ -182,10 +184,11 @@ def query_buffer(cap):
     io[IO_SD], io[IO_SBACK], io[IO_SID] = sd.ctypes.data, sback.ctypes.data, sid.ctypes.data
     io[IO_KZ], io[IO_KPOS], io[IO_ARCS] = k_z.ctypes.data, k_pos.ctypes.data, arcs.ctypes.data
     io[IO_CONST], io[IO_RESULT], io[IO_TOTAL] = consts.ctypes.data, result.ctypes.data, total.ctypes.data
-    list_box, list_leaf = np.zeros((LIST_CAP // 4, 24)), np.zeros(LIST_CAP, np.int64)
+    list_box, list_leaf, list_of = np.zeros((LIST_CAP // 4, 24)), np.zeros(LIST_CAP, np.int64), np.zeros(6)
     io[IO_LIST_BOX], io[IO_LIST_LEAF], io[IO_LIST_N], io[IO_LIST_CAP] = (list_box.ctypes.data, list_leaf.ctypes.data,
                                                                          -1, LIST_CAP)
-    return QueryBuffer(hits, sd, sback, sid, k_z, k_pos, arcs, consts, result, total, list_box, list_leaf,
+    io[IO_LIST_OF], io[IO_LIST_TREE] = list_of.ctypes.data, 0
+    return QueryBuffer(hits, sd, sback, sid, k_z, k_pos, arcs, consts, result, total, list_box, list_leaf, list_of,
                        np.zeros(6), io)
 
 
@@ -248,11 +251,18 @@ def batch_box(orig, dirs, band, order, i0, i1, box):
             box[a] = min(box[a], p0, p1)
             box[3 + a] = max(box[3 + a], p0, p1)
             size = max(size, abs(orig[r, a]), abs(p0), abs(p1))
-    pad = LIST_PAD * size + 1e-300  # (an extent is at most twice the size)
+    pad = LIST_PAD * size + 1e-300  # (the tiny term keeps the pad positive where every coordinate is 0)
     for a in range(3):
         box[a] -= pad
         box[3 + a] += pad
     return True
+
+
+@njit(cache=True, inline="always")
+def has_leaf_lists(bvh):
+    """Can ``bvh`` answer a batch's rays through a leaf list? (The native kernels built, and its own record.)"""
+    walk = bvh.walk
+    return walk[WALK_LEAVES_FN] != 0 and walk[WALK_SCAN_FN] != 0 and record_matches(bvh)
 
 
 @njit(cache=True, inline="always")
@@ -261,10 +271,11 @@ def leaf_list(bvh, buf):
     holds them all, False if they exceed :data:`LIST_CAP` or the native kernels are off (then rays take the walk).
 
     Every leaf a ray's walk reaches is in the list when the box holds the ray's segment (:func:`batch_box`), and
-    ``query_ray(..., scan=True)`` then gives the walk's answer bit for bit (README, Method M13, "leaf lists").
+    ``query_ray(..., scan=True)`` then gives the walk's answer bit for bit (README, Method M13, "leaf lists"); for a
+    ray whose segment the list's box does not hold, or another tree, the kernel walks instead.
     """
     walk = bvh.walk
-    if walk[WALK_LEAVES_FN] == 0 or walk[WALK_SCAN_FN] == 0 or not record_matches(bvh):
+    if not has_leaf_lists(bvh):
         return False
     return call_kernel(walk[WALK_LEAVES_FN], data_address(walk), data_address(buf.box), data_address(buf.io)) >= 0
 

@@ -42,7 +42,7 @@ from numba import njit, prange
 from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from ..work_queue import new_counter, take
-from .disk_query import HIT_CAP, LIST_RAYS, batch_box, leaf_list, query_buffer, query_ray
+from .disk_query import HIT_CAP, LIST_RAYS, batch_box, has_leaf_lists, leaf_list, query_buffer, query_ray
 from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
 
@@ -263,9 +263,6 @@ def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     return idx[:m][morton_order(pts[:m], bits)]
 
 
-#: rays ahead in the coherent order whose rows :func:`query_rays` prefetches where rays walk the tree; with leaf
-#: lists it fetches the next batch's rows, which :func:`~.disk_query.batch_box` reads all before the batch's first query
-PREFETCH_AHEAD = 8
 #: batches per work item of :func:`query_rays` (only an item's first batch finds its rows not fetched ahead)
 QUERY_BATCHES = 8
 
@@ -275,8 +272,8 @@ def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
     """Fetch ray r's rows of the query's inputs and outputs into cache (a hint: no other effect).
 
     In the coherent order consecutive rays lie far apart in memory, so each
-    ray's rows miss the cache; fetched a few rays ahead, those misses overlap
-    the current ray's query instead of adding to it (README, Method M13).
+    ray's rows miss the cache; fetched a batch of rays ahead, those misses overlap
+    the current batch's queries instead of adding to them (README, Method M13, "leaf lists").
     """
     prefetch(data_address(orig) + r * orig.strides[0])
     prefetch(data_address(dirs) + r * dirs.strides[0])
@@ -294,14 +291,18 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     ent_disk [R, E] int32, ent_w [R, E]: ray r's first E entries (disk, u)
     front to back; ent_n [R]: its number of entries (-1: unsupported; more
     than E: the fold queries it again); ray_hits [R]: its disk hits (step 1).
-    Each of ``threads`` work items takes the next chunk of ``order`` until
+    Each of ``threads`` work items takes the next item of :data:`QUERY_BATCHES` batches of ``order`` until
     none is left (:mod:`reuse_torch.work_queue`). Every ``list_rays`` consecutive rays share one
-    :func:`~.disk_query.leaf_list` for step 1 (0: each ray walks the tree); the answers are the same either way.
+    :func:`~.disk_query.leaf_list` for step 1 (0: each ray walks the tree; batches of
+    :data:`~.disk_query.LIST_RAYS` then only pace the prefetches); the answers are the same either way.
+    Returns how many rays were queried through a list (the others walked).
     """
     Q, E = order.shape[0], ent_disk.shape[1]
-    batch = list_rays if list_rays > 0 else PREFETCH_AHEAD
+    batch = list_rays if list_rays > 0 else LIST_RAYS
+    lists = list_rays > 0 and has_leaf_lists(bvh)
     item = QUERY_BATCHES * batch  # rays per work item
     n_items, counter = (Q + item - 1) // item, new_counter()
+    scanned = np.zeros(threads, np.int64)
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
@@ -316,7 +317,7 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                 _prefetch_rows(order[i], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
             for i0 in range(c * item, end, batch):
                 i1 = min(end, i0 + batch)
-                scan = list_rays > 0 and batch_box(orig, dirs, band, order, i0, i1, buf.box) and leaf_list(bvh, buf)
+                scan = lists and batch_box(orig, dirs, band, order, i0, i1, buf.box) and leaf_list(bvh, buf)
                 for i in range(i0, i1):
                     # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that
                     # passes the scratch cost 10 % of the query); the next batch's rows are fetched meanwhile
@@ -326,6 +327,7 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                     ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
                     nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
                                                      counters, scan)
+                    scanned[t] += scan
                     while nh > cap:  # re-run with room for every hit, as query_disks does
                         cap = _pow2_at_least(nh)
                         buf = query_buffer(cap)
@@ -346,6 +348,7 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                             ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
                         n_out += 1
                     ent_n[r] = n_out
+    return scanned.sum()
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

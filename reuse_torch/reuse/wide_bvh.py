@@ -18,7 +18,7 @@ alive (field ``wide``), with its record of pointers in field ``walk``
 - boxes [N4, 24] float64: per node lo x, lo y, lo z, hi x, hi y, hi z, four lanes each;
 - child [N4, 4] int64: an inner child's wide node, or ~b for binary leaf b;
 - nchild [N4] int64: children in use (lanes beyond are ignored);
-- soa [8, M + 4] float64: per slot centre x, y, z, normal x, y, z,
+- soa [8, M + SOA_PAD] float64: per slot centre x, y, z, normal x, y, z,
   R^2 (1 + 1e-9), R (structure of arrays for four- or eight-at-a-time loads; SOA_PAD slots of padding).
 """
 
@@ -43,9 +43,10 @@ IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP = ra
 IO_FIELDS = 9
 #: the query buffer's record (:func:`~.disk_query.query_buffer`): the hit buffer's, then the arrays of steps 2-5
 IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL = range(IO_FIELDS, IO_FIELDS + 9)
-#: ... then the leaf list of a batch of rays (``disk_leaves``): its boxes, leaves, length and capacity
-IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP = range(IO_FIELDS + 9, IO_FIELDS + 13)
-IO_QUERY_FIELDS = IO_FIELDS + 13
+#: ... then the leaf list of a batch of rays (``disk_leaves``): its boxes, leaves, length, capacity, and the box and
+#: tree it was made for
+IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP, IO_LIST_OF, IO_LIST_TREE = range(IO_FIELDS + 9, IO_FIELDS + 15)
+IO_QUERY_FIELDS = IO_FIELDS + 15
 
 
 @njit(cache=True, inline="always")

@@ -3,7 +3,7 @@
  * disk_walk4 is step 1, the C twin of reuse_torch.reuse.bvh.collect_hits_binary: every disk slot crossed by
  * the ray x + t w at tmin < t < tmax with f = |q - h| / R < 1. The 4-wide tree
  * (reuse_torch.reuse.wide_bvh) tests the boxes of a node's four children in
- * one slab test and a leaf's disks four at a time. Every box and disk
+ * one slab test and a leaf's disks four (or, with AVX-512, eight) at a time. Every box and disk
  * computation is the numba walk's, operation for operation, in IEEE double
  * precision (compiled with -ffp-contract=off, never -ffast-math; min and max
  * keep Python's operand order under NaN), so the two walks find the same
@@ -35,7 +35,7 @@ enum { WALK_FN, WALK_BOXES, WALK_CHILD, WALK_NCHILD, WALK_START, WALK_COUNT, WAL
        WALK_QUERY_FN, WALK_DISK_INDEX, WALK_LEAVES_FN, WALK_SCAN_FN };
 enum { IO_SLOT, IO_T, IO_F, IO_DIST, IO_Z, IO_BACK, IO_CAP, IO_STACK, IO_STACK_CAP,
        IO_SD, IO_SBACK, IO_SID, IO_KZ, IO_KPOS, IO_ARCS, IO_CONST, IO_RESULT, IO_TOTAL,
-       IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP };
+       IO_LIST_BOX, IO_LIST_LEAF, IO_LIST_N, IO_LIST_CAP, IO_LIST_OF, IO_LIST_TREE };
 /* the query's constants (disk_query.QUERY_CONSTANTS, one definition) and results (disk_query.RESULT_*) */
 enum { C_CONFLICT_EPS, C_PLANE_SLACK, C_SHRINK1, C_SHRINK2, C_SHRINK3, C_PI, C_TWO_PI, C_SMALL_LIMIT };
 enum { R_KEPT, R_LO, R_HI, R_MERGED, R_SMALL_ACCEPTED, R_ZERO_WEIGHT, R_FIELDS };
@@ -321,13 +321,16 @@ static inline __attribute__((always_inline)) int64_t walk4(const int64_t *tree, 
 
 /* The leaves whose boxes overlap box [6] (lo x, y, z, hi x, y, z) into the list io[IO_LIST_BOX] (groups of four
  * lanes, as a node's boxes) and io[IO_LIST_LEAF] (binary leaf indices); returns their number, which it also
- * stores in io[IO_LIST_N], or -1 (stored too) if they exceed io[IO_LIST_CAP] or the stack would overflow. */
+ * stores in io[IO_LIST_N], or -1 (stored too) if they exceed io[IO_LIST_CAP] or the stack would overflow. The
+ * list keeps the box (io[IO_LIST_OF]) and the tree (io[IO_LIST_TREE]) it was made for, which leaf_scan checks. */
 int64_t disk_leaves(const int64_t *tree, const double *box, int64_t *io) {
     const double *boxes = (const double *)tree[WALK_BOXES];
     const int64_t *child = (const int64_t *)tree[WALK_CHILD], *nchild = (const int64_t *)tree[WALK_NCHILD];
     int64_t *stack = (int64_t *)io[IO_STACK], *leaf_out = (int64_t *)io[IO_LIST_LEAF];
-    double *box_out = (double *)io[IO_LIST_BOX];
+    double *box_out = (double *)io[IO_LIST_BOX], *list_of = (double *)io[IO_LIST_OF];
     const int64_t stack_cap = io[IO_STACK_CAP], cap = io[IO_LIST_CAP];
+    for (int c = 0; c < 6; c++) list_of[c] = box[c];
+    io[IO_LIST_TREE] = (int64_t)tree;
     __m256d lo[3], hi[3];
     for (int a = 0; a < 3; a++) lo[a] = _mm256_set1_pd(box[a]), hi[a] = _mm256_set1_pd(box[3 + a]);
     int64_t n = 0, sp = 0;
@@ -359,18 +362,31 @@ int64_t disk_leaves(const int64_t *tree, const double *box, int64_t *io) {
     return io[IO_LIST_N] = n;
 }
 
-/* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment */
+/* does the list's box hold the segment x + t w, tmin <= t <= tmax? (its ends, computed as disk_query.batch_box
+ * computes them; a NaN fails) */
+static inline int box_holds(const double *box, const double *ray) {
+    for (int a = 0; a < 3; a++) {
+        const double p0 = ray[a] + ray[6] * ray[3 + a], p1 = ray[a] + ray[7] * ray[3 + a];
+        if (!(p0 >= box[a] && p0 <= box[3 + a] && p1 >= box[a] && p1 <= box[3 + a])) return 0;
+    }
+    return 1;
+}
+
+/* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment; the
+ * walk where there is no list (it overflowed), or the list was made for another tree or a box that does not hold
+ * this ray's segment (a caller's mistake: the answer stays the walk's) */
 static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tree, const double *ray,
                                                                 const int64_t *io) {
     const double *list_box = (const double *)io[IO_LIST_BOX];
     const int64_t *list_leaf = (const int64_t *)io[IO_LIST_LEAF], n_list = io[IO_LIST_N];
-    if (n_list < 0) return walk4(tree, ray, io); /* no list (it overflowed): the walk */
+    if (n_list < 0 || io[IO_LIST_TREE] != (int64_t)tree || !box_holds((const double *)io[IO_LIST_OF], ray))
+        return walk4(tree, ray, io);
     const Slots d = slots_of(tree);
     const Hits o = hits_of(io);
     const RayLanes r = ray_lanes(ray);
     int64_t n = 0;
     for (int64_t g = 0; g < n_list; g += 4) {
-        int m = box4(list_box + 6 * g, &r);
+        int m = box4(list_box + 24 * (g / 4), &r); /* group g / 4 of the list: lanes as a node's */
         if (n_list - g < 4) m &= (1 << (n_list - g)) - 1;
         while (m) {
             const int i = __builtin_ctz(m);
