@@ -284,6 +284,22 @@ def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
     prefetch(data_address(ray_hits) + r * ray_hits.strides[0])
 
 
+@njit(cache=True, inline="always")
+def _row_entries(r, lo, hi, total, sd, sback, sid, ent_disk, ent_w):
+    """Ray r's entries (disk, u) of the accepted surface, sorted positions lo..hi of the query buffer's sd, sback,
+    sid, into its rows ent_disk[r], ent_w[r] (the first E of them); returns their number (-1: unsupported)."""
+    if lo < 0:
+        return -1
+    E, n_out = ent_disk.shape[1], 0
+    for k in range(lo, hi):
+        if sback[k]:
+            continue  # colour 0: in the normaliser, not in the output
+        if n_out < E:
+            ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
+        n_out += 1
+    return n_out
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1, list_rays=LIST_RAYS):
     """Steps 1-6 for the rays ``order`` [Q] (:func:`coherent_order`), each into its own row of the entry arrays.
@@ -297,7 +313,7 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     :data:`~.disk_query.LIST_RAYS` then only pace the prefetches); the answers are the same either way.
     Returns how many rays were queried through a list (the others walked).
     """
-    Q, E = order.shape[0], ent_disk.shape[1]
+    Q = order.shape[0]
     batch = list_rays if list_rays > 0 else LIST_RAYS
     lists = list_rays > 0 and has_leaf_lists(bvh)
     item = QUERY_BATCHES * batch  # rays per work item
@@ -306,7 +322,6 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
-        sd, sback, sid = buf.sd, buf.sback, buf.sid
         counters = np.zeros(NUM_COUNTERS, np.int64)
         while True:
             c = take(counter)
@@ -331,23 +346,13 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                     while nh > cap:  # re-run with room for every hit, as query_disks does
                         cap = _pow2_at_least(nh)
                         buf = query_buffer(cap)
-                        sd, sback, sid = buf.sd, buf.sback, buf.sid
                         nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
                                                          counters)
                         # the new buffer has no leaf list: the batch's next rays walk
                         scan = False
                     ray_hits[r] = nh
-                    if lo < 0:
-                        ent_n[r] = -1
-                        continue
-                    n_out = 0
-                    for k in range(lo, hi):
-                        if sback[k]:
-                            continue  # colour 0: in the normaliser, not in the output
-                        if n_out < E:
-                            ent_disk[r, n_out], ent_w[r, n_out] = sid[k], (1.0 - sd[k, _F]) / total
-                        n_out += 1
-                    ent_n[r] = n_out
+                    ent_n[r] = _row_entries(r, lo, hi, total, buf.sd, buf.sback, buf.sid, ent_disk,
+                                            ent_w)
     return scanned.sum()
 
 

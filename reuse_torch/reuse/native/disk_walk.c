@@ -644,7 +644,7 @@ static int64_t *cleared_result(const int64_t *io) {
 }
 
 /* Steps 2-5 after step 1 found n hits (stored up to io[IO_CAP]; n < 0: the walk refused the ray); returns n */
-static int64_t query_steps(const double *ray, const int64_t *tree, const int64_t *io, int64_t *res, int64_t n) {
+static int64_t query_steps(const int64_t *tree, const double *ray, const int64_t *io, int64_t *res, int64_t n) {
     if (n < 0 || n > io[IO_CAP]) return n;
     const int64_t nk = sorted_hits(tree, io, n);
     res[R_KEPT] = nk;
@@ -661,13 +661,13 @@ static int64_t query_steps(const double *ray, const int64_t *tree, const int64_t
  */
 int64_t disk_query4(const int64_t *tree, const double *ray, const int64_t *io) {
     int64_t *res = cleared_result(io);
-    return query_steps(ray, tree, io, res, walk4(tree, ray, io));
+    return query_steps(tree, ray, io, res, walk4(tree, ray, io));
 }
 
 /* disk_query4 with step 1 by leaf_scan of the list disk_leaves made last (its box must hold this ray's segment) */
 int64_t disk_query4_scan(const int64_t *tree, const double *ray, const int64_t *io) {
     int64_t *res = cleared_result(io);
-    return query_steps(ray, tree, io, res, leaf_scan(tree, ray, io));
+    return query_steps(tree, ray, io, res, leaf_scan(tree, ray, io));
 }
 
 /* Steps 3-5 alone on the nk = *kept hits already in the query buffer's sd and sback (results as disk_query4's):
