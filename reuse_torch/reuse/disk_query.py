@@ -192,6 +192,18 @@ def query_buffer(cap):
                        np.zeros(6), io)
 
 
+@njit(cache=True, inline="always")
+def native_query(fn, walk_addr, ray, io_addr, ox, oy, oz, wx, wy, wz, tmin, tmax):
+    """The native kernel at ``fn`` (``disk_query4`` or ``disk_query4_scan``) on one ray, with the tree record at
+    ``walk_addr`` and the query buffer's record at ``io_addr`` (``ray`` [8]: its ray record): the number of hits
+    (-1: refused for its stack), steps 2-5's answer in the buffer's ``result`` and ``total``.
+
+    The raw call that :func:`query_ray` wraps. A loop over many rays (:func:`~.pixel_fold.query_rays`) calls it
+    with the addresses and arrays taken out of ``bvh`` and the buffer once: taken out for every ray, they cost
+    about 6 % of the query (reference counts, README, Method M13, "the ray loop")."""
+    return call_kernel(fn, walk_addr, ray_record(ray, ox, oy, oz, wx, wy, wz, tmin, tmax), io_addr)
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters, scan=False):
     """Steps 1-5 for one ray into the :class:`QueryBuffer` ``buf``: (hits, kept, lo, hi, total).
@@ -212,8 +224,8 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters, scan=False
     walk = bvh.walk
     if walk[WALK_QUERY_FN] != 0 and record_matches(bvh):
         fn = walk[WALK_SCAN_FN] if scan else walk[WALK_QUERY_FN]
-        n_hits = call_kernel(fn, data_address(walk), ray_record(buf.hits.ray, ox, oy, oz, wx, wy, wz, tmin, tmax),
-                             data_address(buf.io))
+        n_hits = native_query(fn, data_address(walk), buf.hits.ray, data_address(buf.io), ox, oy, oz, wx, wy, wz,
+                              tmin, tmax)
         if n_hits >= 0:
             res = buf.result
             counters[MERGED] += res[RESULT_MERGED]
@@ -239,22 +251,23 @@ def batch_box(orig, dirs, band, order, i0, i1, box):
     "disks" mode) or the batch is empty, and then the box is not defined."""
     if i1 <= i0:
         return False
-    for a in range(3):
-        box[a], box[3 + a] = np.inf, -np.inf
+    # the bounds in scalars, not in box: stores into box inside the loop could alias the rows it reads
+    lx = ly = lz = np.inf
+    hx = hy = hz = -np.inf
     size = 0.0
     for i in range(i0, i1):
         r = order[i]
-        for a in range(3):
-            p0, p1 = orig[r, a] + band[r, 0] * dirs[r, a], orig[r, a] + band[r, 1] * dirs[r, a]
-            if not (math.isfinite(p0) and math.isfinite(p1)):  # (min and max would pass a NaN by)
-                return False
-            box[a] = min(box[a], p0, p1)
-            box[3 + a] = max(box[3 + a], p0, p1)
-            size = max(size, abs(orig[r, a]), abs(p0), abs(p1))
+        t0, t1 = band[r, 0], band[r, 1]
+        x0, y0, z0 = orig[r, 0] + t0 * dirs[r, 0], orig[r, 1] + t0 * dirs[r, 1], orig[r, 2] + t0 * dirs[r, 2]
+        x1, y1, z1 = orig[r, 0] + t1 * dirs[r, 0], orig[r, 1] + t1 * dirs[r, 1], orig[r, 2] + t1 * dirs[r, 2]
+        if not (math.isfinite(x0 + y0 + z0) and math.isfinite(x1 + y1 + z1)):  # (min and max would pass a NaN by)
+            return False
+        lx, ly, lz = min(lx, min(x0, x1)), min(ly, min(y0, y1)), min(lz, min(z0, z1))
+        hx, hy, hz = max(hx, max(x0, x1)), max(hy, max(y0, y1)), max(hz, max(z0, z1))
+        size = max(size, abs(orig[r, 0]), abs(orig[r, 1]), abs(orig[r, 2]))
+    size = max(size, abs(lx), abs(ly), abs(lz), abs(hx), abs(hy), abs(hz))
     pad = LIST_PAD * size + 1e-300  # (the tiny term keeps the pad positive where every coordinate is 0)
-    for a in range(3):
-        box[a] -= pad
-        box[3 + a] += pad
+    box[0], box[1], box[2], box[3], box[4], box[5] = lx - pad, ly - pad, lz - pad, hx + pad, hy + pad, hz + pad
     return True
 
 

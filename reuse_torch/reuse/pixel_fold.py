@@ -42,7 +42,10 @@ from numba import njit, prange
 from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from ..work_queue import new_counter, take
-from .disk_query import HIT_CAP, LIST_RAYS, batch_box, has_leaf_lists, leaf_list, query_buffer, query_ray
+from .bvh import record_matches
+from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, leaf_list,
+                         native_query, query_buffer, query_ray)
+from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
 from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
 
@@ -300,6 +303,14 @@ def _row_entries(r, lo, hi, total, sd, sback, sid, ent_disk, ent_w):
     return n_out
 
 
+@njit(cache=True, inline="always")
+def _buffer_parts(buf):
+    """What the ray loop of :func:`query_rays` reads of the query buffer ``buf``, taken out once per buffer (taken
+    out for every ray, the reference counts of its arrays cost about 6 % of the query): the ray record, the
+    record's address, the result, the total, and sd, sback, sid."""
+    return buf.hits.ray, data_address(buf.io), buf.result, buf.total, buf.sd, buf.sback, buf.sid
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads=1, list_rays=LIST_RAYS):
     """Steps 1-6 for the rays ``order`` [Q] (:func:`coherent_order`), each into its own row of the entry arrays.
@@ -312,6 +323,10 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     :func:`~.disk_query.leaf_list` for step 1 (0: each ray walks the tree; batches of
     :data:`~.disk_query.LIST_RAYS` then only pace the prefetches); the answers are the same either way.
     Returns how many rays were queried through a list (the others walked).
+
+    Each ray calls the native kernel directly (:func:`~.disk_query.native_query`) with the buffer's parts taken
+    out once (:func:`_buffer_parts`); :func:`~.disk_query.query_ray` answers a ray the kernel refuses, and every
+    ray where the kernel is not built.
     """
     Q = order.shape[0]
     batch = list_rays if list_rays > 0 else LIST_RAYS
@@ -319,10 +334,15 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     item = QUERY_BATCHES * batch  # rays per work item
     n_items, counter = (Q + item - 1) // item, new_counter()
     scanned = np.zeros(threads, np.int64)
+    walk = bvh.walk  # query_ray's native route, its tests taken once for all rays
+    native = walk[WALK_QUERY_FN] != 0 and record_matches(bvh)
+    walk_addr, fn_walk, fn_scan = data_address(walk), walk[WALK_QUERY_FN], walk[WALK_SCAN_FN]
     for t in prange(threads):
         cap = HIT_CAP
         buf = query_buffer(cap)
-        counters = np.zeros(NUM_COUNTERS, np.int64)
+        ray_rec, io_addr, res, tot, sd, sback, sid = _buffer_parts(buf)
+        counters = np.zeros(NUM_COUNTERS, np.int64)  # query_ray's (the native calls skip them: nothing reads them)
+        n_scanned = 0
         while True:
             c = take(counter)
             if c >= n_items:
@@ -334,25 +354,30 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                 i1 = min(end, i0 + batch)
                 scan = lists and batch_box(orig, dirs, band, order, i0, i1, buf.box) and leaf_list(bvh, buf)
                 for i in range(i0, i1):
-                    # _query_into's steps, written out for rows of E entries (query_ray is inlined: a call that
-                    # passes the scratch cost 10 % of the query); the next batch's rows are fetched meanwhile
                     if i + batch < end:
                         _prefetch_rows(order[i + batch], orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits)
                     r = order[i]
                     ox, oy, oz, wx, wy, wz = orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2]
-                    nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
-                                                     counters, scan)
-                    scanned[t] += scan
+                    nh = -1
+                    if native:
+                        nh = native_query(fn_scan if scan else fn_walk, walk_addr, ray_rec, io_addr, ox, oy, oz,
+                                          wx, wy, wz, band[r, 0], band[r, 1])
+                        lo, hi, total = res[RESULT_LO], res[RESULT_HI], tot[0]
+                    if nh < 0:  # refused for its stack (query_ray's numba walk answers), or no native kernel
+                        nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
+                                                         counters, scan)
+                    n_scanned += scan
                     while nh > cap:  # re-run with room for every hit, as query_disks does
                         cap = _pow2_at_least(nh)
                         buf = query_buffer(cap)
+                        ray_rec, io_addr, res, tot, sd, sback, sid = _buffer_parts(buf)
                         nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
                                                          counters)
                         # the new buffer has no leaf list: the batch's next rays walk
                         scan = False
                     ray_hits[r] = nh
-                    ent_n[r] = _row_entries(r, lo, hi, total, buf.sd, buf.sback, buf.sid, ent_disk,
-                                            ent_w)
+                    ent_n[r] = _row_entries(r, lo, hi, total, sd, sback, sid, ent_disk, ent_w)
+        scanned[t] = n_scanned
     return scanned.sum()
 
 
