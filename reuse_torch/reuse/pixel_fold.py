@@ -232,6 +232,51 @@ def _fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, scratch, indirect, h
                  ns, scratch, indirect, heuristic, V, C)
 
 
+@njit(cache=True)
+def _pixel_counts(j, n, E, has_disks, cast, ent_n, ray_hits):
+    """Block pixel j's counts from its queried rays j n .. (j + 1) n - 1 (:func:`query_rays`): (supported rays,
+    unsupported rays, disk hits, entries, most hits of a ray whose entries its row does not hold (0: none))."""
+    ns, unsup, hits_j, n_tot, requery_hits = 0, 0, 0, 0, 0
+    for r in range(j * n, (j + 1) * n):
+        if not cast[r]:
+            ns += 1  # supported with L~ = 0
+            continue
+        if not has_disks:
+            unsup += 1
+            continue
+        hits_j += ray_hits[r]
+        k = ent_n[r]
+        if k < 0:
+            unsup += 1
+            continue
+        ns += 1
+        n_tot += k
+        if k > E:
+            requery_hits = max(requery_hits, ray_hits[r])
+    return ns, unsup, hits_j, n_tot, requery_hits
+
+
+@njit(cache=True, error_model="numpy")
+def _gather_entries(j, n, E, has_disks, cast, ent_n, ent_disk, ent_w, bvh, orig, dirs, band, scratch, counters,
+                    disk, ray, w):
+    """Block pixel j's entries (disk, ray, u) into disk, ray, w in ray order, as the unfused route lists them; a
+    ray with more than E entries is queried again with ``scratch`` (room for its hits: :func:`_pixel_counts`).
+    Returns their number."""
+    n_e = 0
+    for r in range(j * n, (j + 1) * n):
+        k = ent_n[r]
+        if not cast[r] or not has_disks or k < 0:
+            continue
+        if k > E:  # the row holds only E of them: query the ray again
+            n_e, _ = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
+                                 band[r, 0], band[r, 1], scratch, counters, r, disk, ray, w, n_e)
+            continue
+        for e in range(k):
+            disk[n_e], ray[n_e], w[n_e] = ent_disk[r, e], r, ent_w[r, e]
+            n_e += 1
+    return n_e
+
+
 #: entries a ray keeps between the query and the fold; a ray with more is queried again by the fold. At
 #: 256x256, M_p = 4 a queried ray has 10.5-10.9 entries; 1.2 % have more than 16, 0.01 % more than 20, none
 #: more than 24. Rows of 24 rather than 32 made the fold x0.88-0.91 (less memory to stream) and rows of 16
@@ -408,35 +453,18 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
             j = take(counter)
             if j >= B:
                 break
-            ns, n_e, unsup, hits_j = 0, 0, 0, 0
-            for r in range(j * n, (j + 1) * n):
-                if not cast[r]:
-                    ns += 1
-                    continue
-                if not has_disks:
-                    unsup += 1
-                    continue
-                hits_j += ray_hits[r]
-                k = ent_n[r]
-                if k < 0:
-                    unsup += 1
-                    continue
-                ns += 1
-                if k > E:  # the row holds only E of them: query the ray again, with room for all its hits
-                    cap = max(cap, _pow2_at_least(ray_hits[r]))
-                    if scratch.hits.slot.shape[0] < cap:
-                        scratch = query_buffer(cap)
-                    if n_e + cap > disk.shape[0]:
-                        disk, ray, w = _grown(disk, n_e + cap), _grown(ray, n_e + cap), _grown(w, n_e + cap)
-                    n_e, _ = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                         dirs[r, 2], band[r, 0], band[r, 1], scratch, counters, r, disk, ray,
-                                         w, n_e)
-                    continue
-                if n_e + E > disk.shape[0]:
-                    disk, ray, w = _grown(disk, n_e + E), _grown(ray, n_e + E), _grown(w, n_e + E)
-                for e in range(k):
-                    disk[n_e], ray[n_e], w[n_e] = ent_disk[r, e], r, ent_w[r, e]
-                    n_e += 1
+            # the pixel's counts first, and its buffers grown to them, so that no array is reassigned in the
+            # loop over its rays (a loop that may reassign one pays two reference counts per ray: x0.8 of the fold)
+            ns, unsup, hits_j, n_tot, requery_hits = _pixel_counts(j, n, E, has_disks, cast, ent_n, ray_hits)
+            if requery_hits > 0:
+                cap = max(cap, _pow2_at_least(requery_hits))
+                if scratch.hits.slot.shape[0] < cap:
+                    scratch = query_buffer(cap)
+            need = n_tot + requery_hits  # (a re-queried ray writes up to its hits, from its entries' position on)
+            if need > disk.shape[0]:
+                disk, ray, w = _grown(disk, need), _grown(ray, need), _grown(w, need)
+            n_e = _gather_entries(j, n, E, has_disks, cast, ent_n, ent_disk, ent_w, bvh, orig, dirs, band, scratch,
+                                  counters, disk, ray, w)
             n_unsupported[j], n_hits[j] = unsup, hits_j
             if ns == 0:
                 n_support[j] = fb_count[j]
