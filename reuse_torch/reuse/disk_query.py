@@ -200,7 +200,7 @@ def native_query(fn, walk_addr, ray, io_addr, ox, oy, oz, wx, wy, wz, tmin, tmax
 
     The raw call that :func:`query_ray` wraps. A loop over many rays (:func:`~.pixel_fold.query_rays`) calls it
     with the addresses and arrays taken out of ``bvh`` and the buffer once: taken out for every ray, they cost
-    about 6 % of the query (reference counts, README, Method M13, "the ray loop")."""
+    about 6 % of the query (their reference counts: README, Method M13, "ray loops without reference counts")."""
     return call_kernel(fn, walk_addr, ray_record(ray, ox, oy, oz, wx, wy, wz, tmin, tmax), io_addr)
 
 

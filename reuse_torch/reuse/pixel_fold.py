@@ -351,8 +351,8 @@ def _row_entries(r, lo, hi, total, sd, sback, sid, ent_disk, ent_w):
 @njit(cache=True, inline="always")
 def _buffer_parts(buf):
     """What the ray loop of :func:`query_rays` reads of the query buffer ``buf``, taken out once per buffer (taken
-    out for every ray, the reference counts of its arrays cost about 6 % of the query): the ray record, the
-    record's address, the result, the total, and sd, sback, sid."""
+    out for every ray, the reference counts of its arrays cost about 6 % of the query: README, Method M13, "ray
+    loops without reference counts"): the ray record, the record's address, the result, the total, sd, sback, sid."""
     return buf.hits.ray, data_address(buf.io), buf.result, buf.total, buf.sd, buf.sback, buf.sid
 
 
@@ -454,7 +454,8 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
             if j >= B:
                 break
             # the pixel's counts first, and its buffers grown to them, so that no array is reassigned in the
-            # loop over its rays (a loop that may reassign one pays two reference counts per ray: x0.8 of the fold)
+            # loop over its rays (a loop that may reassign one pays two reference counts per ray: README, Method M13,
+            # "ray loops without reference counts")
             ns, unsup, hits_j, n_tot, requery_hits = _pixel_counts(j, n, E, has_disks, cast, ent_n, ray_hits)
             if requery_hits > 0:
                 cap = max(cap, _pow2_at_least(requery_hits))
