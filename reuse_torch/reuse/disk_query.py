@@ -260,7 +260,9 @@ def batch_box(orig, dirs, band, order, i0, i1, box):
         t0, t1 = band[r, 0], band[r, 1]
         x0, y0, z0 = orig[r, 0] + t0 * dirs[r, 0], orig[r, 1] + t0 * dirs[r, 1], orig[r, 2] + t0 * dirs[r, 2]
         x1, y1, z1 = orig[r, 0] + t1 * dirs[r, 0], orig[r, 1] + t1 * dirs[r, 1], orig[r, 2] + t1 * dirs[r, 2]
-        if not (math.isfinite(x0 + y0 + z0) and math.isfinite(x1 + y1 + z1)):  # (min and max would pass a NaN by)
+        # a NaN or infinite coordinate makes its end's sum non-finite (min and max would pass a NaN by); finite
+        # coordinates whose sum overflows give False too, which costs only the list
+        if not (math.isfinite(x0 + y0 + z0) and math.isfinite(x1 + y1 + z1)):
             return False
         lx, ly, lz = min(lx, min(x0, x1)), min(ly, min(y0, y1)), min(lz, min(z0, z1))
         hx, hy, hz = max(hx, max(x0, x1)), max(hy, max(y0, y1)), max(hz, max(z0, z1))
