@@ -102,3 +102,41 @@ def test_coherent_order_is_a_stable_permutation_of_the_cast_rays_by_cell():
     key = sum(((cell[:, a] >> b) & 1) << (3 * b + a) for a in range(3) for b in range(2))
     expected = np.flatnonzero(cast)[np.argsort(key, kind="stable")]
     assert np.array_equal(order, expected)
+
+
+def test_a_second_query_that_answers_otherwise_is_reported_not_written_past(cornell_small, monkeypatch):
+    """The fold sizes a pixel's buffers from the rows query_rays wrote; a ray whose row claims more entries than it
+    holds is queried again. Doctor one row so that the second query cannot answer as the row says (the ray meets
+    no disk): fold_kernel must raise, naming the broken invariant, instead of writing past its buffers."""
+    from reuse_torch.reuse import pixel_fold as pf
+
+    scene, tracer = cornell_small
+    P = scene.camera.num_pixels
+    samples = ilfr.sample_indirect(scene, tracer, np.full(P, 2), 3)
+    disks = Disks.build(samples, scene.epsilon)
+    B, n = 2, 3
+    R = B * n
+    orig = np.tile([1e3, 1e3, 1e3], (R, 1))  # far outside the box, pointing away: no disk is met
+    dirs = np.tile([1.0, 0.0, 0.0], (R, 1))
+    band = np.tile([1e-4, np.inf], (R, 1))
+    cast, rho = np.ones(R, np.bool_), np.ones((R, 3))
+    psi = np.ascontiguousarray(samples.psi, np.float64)
+    E = pf.RAY_ENTRIES
+    rows = (np.zeros((R, E), np.int32), np.zeros((R, E)), np.zeros(R, np.int64), np.zeros(R, np.int64))
+    real = pf.query_rays
+
+    def doctored(*args):
+        out = real(*args)
+        ent_n = args[7]  # query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, ...)
+        assert (ent_n < 0).all()  # every ray unsupported, as it should be
+        ent_n[3] = E + 1  # ray 0 of pixel 1 claims more entries than its row holds
+        ent_n[4], args[5][4, :2], args[6][4, :2] = 2, (0, 1), 0.5  # and ray 1 after it has two entries to copy
+        return out
+
+    monkeypatch.setattr(pf, "query_rays", doctored)
+    outs = (np.zeros((B, 3)), np.zeros(B), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(B), np.zeros(B, np.int64),
+            np.zeros(B, np.int64))
+    fb = (np.zeros(B + 1, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(B))
+    with pytest.raises(RuntimeError, match="1 block pixel"):
+        pf.fold_kernel(disks.bvh, orig, dirs, cast, band, rho, n, True, psi, np.zeros((0, 3)), *fb, *outs, *rows)
+    assert outs[4][0] == 0 and outs[4][1] == -1  # pixel 0 folded (no support), pixel 1 reported

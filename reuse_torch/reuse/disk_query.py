@@ -248,7 +248,8 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters, scan=False
 def batch_box(orig, dirs, band, order, i0, i1, box):
     """box [6] = (lo, hi) holding the segments x + t w, band[r, 0] <= t <= band[r, 1], of rays order[i0:i1], padded
     by :data:`LIST_PAD` of its coordinates' and the origins' size; False if a segment is not finite (an open band,
-    "disks" mode) or the batch is empty, and then the box is not defined."""
+    "disks" mode), if an end's coordinates sum beyond the float range, or if the batch is empty, and then the box
+    is not defined (the batch walks)."""
     if i1 <= i0:
         return False
     # the bounds in scalars, not in box: stores into box inside the loop could alias the rows it reads

@@ -8,9 +8,10 @@ reconstruction rays each:
    (the Morton order of where they meet the disks, so rays that read the
    same BVH nodes and disks run one after another): the exact disk query of
    each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
-   :func:`~.disk_query.query_ray`, steps 1-5 in the native kernel where it
-   builds, step 1 by a scan of the leaf list its batch of rays shares
-   (:func:`~.disk_query.leaf_list`), else its numba twins;
+   steps 1-5 in the native kernel where it builds, called directly
+   (:func:`~.disk_query.native_query`), step 1 by a scan of the leaf list
+   its batch of rays shares (:func:`~.disk_query.leaf_list`); else, and for
+   a ray the kernel refuses, :func:`~.disk_query.query_ray` and its numba twins;
    a ray with more hits than the buffer holds is re-run with a buffer sized
    from its count, as there), its entries (disk, u) kept in a row of its own;
 2. :func:`fold_pixels`, parallel over pixels: the weights
@@ -260,16 +261,22 @@ def _pixel_counts(j, n, E, has_disks, cast, ent_n, ray_hits):
 def _gather_entries(j, n, E, has_disks, cast, ent_n, ent_disk, ent_w, bvh, orig, dirs, band, scratch, counters,
                     disk, ray, w):
     """Block pixel j's entries (disk, ray, u) into disk, ray, w in ray order, as the unfused route lists them; a
-    ray with more than E entries is queried again with ``scratch`` (room for its hits: :func:`_pixel_counts`).
-    Returns their number."""
+    ray with more than E entries is queried again with ``scratch``, sized by the caller from :func:`_pixel_counts`.
+    Returns their number, or -1 (nothing more written) where a re-queried ray would not answer as it did in
+    :func:`query_rays`: where the entry buffers lack room for as many entries as the buffer holds hits, or where
+    it is unsupported now. The query is deterministic, so -1 means a broken invariant, which the caller reports."""
     n_e = 0
     for r in range(j * n, (j + 1) * n):
         k = ent_n[r]
         if not cast[r] or not has_disks or k < 0:
             continue
         if k > E:  # the row holds only E of them: query the ray again
+            if n_e + scratch.hits.slot.shape[0] > disk.shape[0]:
+                return -1  # no room for as many entries as it has hits: never, unless the re-query answers otherwise
             n_e, _ = _query_into(bvh, orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
                                  band[r, 0], band[r, 1], scratch, counters, r, disk, ray, w, n_e)
+            if n_e < 0:
+                return -1  # unsupported now, supported in query_rays: likewise
             continue
         for e in range(k):
             disk[n_e], ray[n_e], w[n_e] = ent_disk[r, e], r, ent_w[r, e]
@@ -461,12 +468,15 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
                 cap = max(cap, _pow2_at_least(requery_hits))
                 if scratch.hits.slot.shape[0] < cap:
                     scratch = query_buffer(cap)
-            need = n_tot + requery_hits  # (a re-queried ray writes up to its hits, from its entries' position on)
+            need = n_tot + cap  # (a re-queried ray writes up to cap entries, from its entries' position on)
             if need > disk.shape[0]:
                 disk, ray, w = _grown(disk, need), _grown(ray, need), _grown(w, need)
             n_e = _gather_entries(j, n, E, has_disks, cast, ent_n, ent_disk, ent_w, bvh, orig, dirs, band, scratch,
                                   counters, disk, ray, w)
             n_unsupported[j], n_hits[j] = unsup, hits_j
+            if n_e < 0:
+                n_support[j] = -1  # fold_kernel raises
+                continue
             if ns == 0:
                 n_support[j] = fb_count[j]
                 _fallback_terms(j, fb_ptr, fb_idx, fb_rho, float(fb_count[j]), psi, s2, fold, indirect, heuristic, V, C)
@@ -504,3 +514,6 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
                    threads)
     fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w, ent_n, ray_hits, psi, s2,
                 fb_ptr, fb_idx, fb_rho, fb_count, indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads)
+    if n_support.shape[0] and n_support.min() < 0:
+        raise RuntimeError(f"pixel_fold: {int((n_support < 0).sum())} block pixel(s) have a ray whose second disk "
+                           "query answered otherwise than its first (the query must be deterministic)")
