@@ -193,6 +193,12 @@ def query_buffer(cap):
 
 
 @njit(cache=True, inline="always")
+def has_native_query(bvh):
+    """Does the native kernel answer ``bvh``'s queries? (It built, and ``bvh.walk`` is the tree's own record.)"""
+    return bvh.walk[WALK_QUERY_FN] != 0 and record_matches(bvh)
+
+
+@njit(cache=True, inline="always")
 def native_query(fn, walk_addr, ray, io_addr, ox, oy, oz, wx, wy, wz, tmin, tmax):
     """The native kernel at ``fn`` (``disk_query4`` or ``disk_query4_scan``) on one ray, with the tree record at
     ``walk_addr`` and the query buffer's record at ``io_addr`` (``ray`` [8]: its ray record): the number of hits
@@ -222,7 +228,7 @@ def query_ray(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, buf, counters, scan=False
     :func:`~.surface_select._select_surface`: the same bits.
     """
     walk = bvh.walk
-    if walk[WALK_QUERY_FN] != 0 and record_matches(bvh):
+    if has_native_query(bvh):
         fn = walk[WALK_SCAN_FN] if scan else walk[WALK_QUERY_FN]
         n_hits = native_query(fn, data_address(walk), buf.hits.ray, data_address(buf.io), ox, oy, oz, wx, wy, wz,
                               tmin, tmax)

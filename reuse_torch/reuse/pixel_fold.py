@@ -43,9 +43,8 @@ from numba import njit, prange
 from ..native import data_address, prefetch
 from ..numba_math import luminance3
 from ..work_queue import new_counter, take
-from .bvh import record_matches
-from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, leaf_list,
-                         native_query, query_buffer, query_ray)
+from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, has_native_query,
+                         leaf_list, native_query, query_buffer, query_ray)
 from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
 from .surface_select import _F, NUM_COUNTERS
 from .morton import morton_order
@@ -386,8 +385,8 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
     item = QUERY_BATCHES * batch  # rays per work item
     n_items, counter = (Q + item - 1) // item, new_counter()
     scanned = np.zeros(threads, np.int64)
-    walk = bvh.walk  # query_ray's native route, its tests taken once for all rays
-    native = walk[WALK_QUERY_FN] != 0 and record_matches(bvh)
+    walk = bvh.walk  # query_ray's native route, its test taken once for all rays
+    native = has_native_query(bvh)
     walk_addr, fn_walk, fn_scan = data_address(walk), walk[WALK_QUERY_FN], walk[WALK_SCAN_FN]
     for t in prange(threads):
         cap = HIT_CAP
