@@ -39,7 +39,7 @@ import warnings
 from pathlib import Path
 
 from llvmlite import ir
-from numba import types
+from numba import njit, types
 from numba.extending import intrinsic
 
 #: where the C sources live
@@ -206,3 +206,17 @@ def prefetch(typingctx, address):
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+#: bytes of a cache line (x86-64)
+CACHE_LINE = 64
+
+
+@njit(cache=True, inline="always")
+def prefetch_lines(address, nbytes):
+    """:func:`prefetch` every cache line of the ``nbytes`` bytes at ``address``: a row of three float64 (24 bytes)
+    straddles two lines at two rows in eight, which a hint for its first byte alone leaves to miss."""
+    line = address - address % CACHE_LINE
+    while line < address + nbytes:
+        prefetch(line)
+        line += CACHE_LINE

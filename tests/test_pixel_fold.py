@@ -70,7 +70,7 @@ def test_numpy_camera_rays_equal_the_torch_ones(cornell_small):
 @pytest.mark.parametrize("num_disks", [1, 2, 2047, 2048, 2049, 1 << 22, (1 << 22) + 1, 1 << 33])
 def test_sort_disks_equals_numpy_sort(num_disks):
     """The fold's radix sort (one to four passes of 11 bits) against np.sort, above and below its numpy fallback."""
-    from reuse_torch.reuse.pixel_fold import RADIX_MIN, _sort_disks
+    from reuse_torch.reuse.pixel_terms import RADIX_MIN, sort_disks
 
     rs = np.random.default_rng(num_disks % 1000)
     for n in (0, 1, RADIX_MIN - 1, RADIX_MIN, 5000):
@@ -78,7 +78,7 @@ def test_sort_disks_equals_numpy_sort(num_disks):
         keys = rs.choice(num_disks, n, replace=False) if num_disks < 1 << 24 else np.unique(rs.integers(0, num_disks, n))
         keys = rs.permutation(np.concatenate([keys, [num_disks - 1]]) if n and num_disks - 1 not in keys else keys)
         out = np.full(len(keys) + 3, -7, np.int64)
-        _sort_disks(keys.astype(np.int64).copy(), len(keys), out, num_disks)
+        sort_disks(keys.astype(np.int64).copy(), len(keys), out, num_disks)
         assert np.array_equal(out[: len(keys)], np.sort(keys)) and (out[len(keys):] == -7).all()
 
 

@@ -30,6 +30,15 @@ def next_pow2(n: int) -> int:
     return 1 << max(0, int(n) - 1).bit_length()
 
 
+@njit(cache=True, inline="always")
+def pow2_at_least(n):
+    """The smallest power of two >= n (>= 1): :func:`next_pow2` for numba kernels."""
+    c = 1
+    while c < n:
+        c *= 2
+    return c
+
+
 @njit(parallel=True, cache=True)
 def _scatter_rows(rows, scr_rows, ptr, scr_a, scr_b, out_a, out_b):
     """Copy scratch row scr_rows[i] into CSR row rows[i] (length from ptr)."""

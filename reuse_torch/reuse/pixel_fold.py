@@ -14,16 +14,13 @@ reconstruction rays each:
    a ray the kernel refuses, :func:`~.disk_query.query_ray` and its numba twins;
    a ray with more hits than the buffer holds is re-run with a buffer sized
    from its count, as there), its entries (disk, u) kept in a row of its own;
-2. :func:`fold_pixels`, parallel over pixels: the weights
-   w_{p,i,k} = c_{p,i} u_{p,i,k} of a pixel's rays, gathered ray by ray,
-   grouped by disk into A_{p,k}, B_{p,k} and the luminance B^Y_{p,k}, summed
-   in the order of a stable sort by disk index (the order
-   :func:`~.matrices.aggregate_pixels` sums in) through a disk -> slot map,
-   so only the distinct disks are sorted (by radix sort, :func:`_sort_disks`);
-   then the reductions of :meth:`~.matrices.ReuseMatrices.pixel_terms` over
-   those entries: indirect = sum_k A psi / N_s, H_p, and with s_k^2 also V_p,
-   C_p; a pixel with no supported ray uses its pass-1 fallback row (README,
-   Method M6, step 6).
+2. :func:`fold_pixels`, parallel over pixels: a pixel's entries gathered
+   ray by ray, then folded into its terms by :mod:`.pixel_terms` (the weights
+   w_{p,i,k} = c_{p,i} u_{p,i,k} grouped by disk into A_{p,k}, B_{p,k} and
+   B^Y_{p,k}, summed in the order of a stable sort by disk index, the order
+   :func:`~.matrices.aggregate_pixels` sums in; then indirect = sum_k A psi / N_s,
+   H_p, and with s_k^2 also V_p, C_p); a pixel with no supported ray uses its
+   pass-1 fallback row (README, Method M6, step 6).
 
 The pixel matrices are never materialised, and the rows of step 1 hold at
 most :data:`RAY_ENTRIES` entries per ray of one block (a ray with more is queried again in
@@ -35,28 +32,18 @@ order and the thread count (tests/test_pixel_fold.py).
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 from numba import njit, prange
 
-from ..native import data_address, prefetch
-from ..numba_math import luminance3
+from ..native import data_address, prefetch, prefetch_lines
 from ..work_queue import new_counter, take
 from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, has_native_query,
                          leaf_list, native_query, query_buffer, query_ray)
-from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
-from .surface_select import _F, NUM_COUNTERS
+from .buffers import pow2_at_least
 from .morton import morton_order
-
-
-@njit(cache=True, inline="always")
-def _pow2_at_least(n):
-    """The smallest power of two >= n (>= 1); numba's twin of :func:`.buffers.next_pow2`."""
-    c = 1
-    while c < n:
-        c *= 2
-    return c
+from .pixel_terms import fallback_terms, fold_scratch, pixel_terms
+from .surface_select import _F, NUM_COUNTERS
+from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
 
 
 @njit(cache=True)
@@ -64,7 +51,7 @@ def _grown(a, need):
     """``a`` [E] if it holds ``need`` entries, else a copy with room for the next power of two >= need."""
     if a.shape[0] >= need:
         return a
-    b = np.empty(_pow2_at_least(need), a.dtype)
+    b = np.empty(pow2_at_least(need), a.dtype)
     b[: a.shape[0]] = a
     return b
 
@@ -91,145 +78,6 @@ def _query_into(bvh, ox, oy, oz, wx, wy, wz, tmin, tmax, scratch, counters, r, d
         disk[n_e], ray[n_e], w[n_e] = sid[i], r, (1.0 - sd[i, _F]) / total
         n_e += 1
     return n_e, n_hits
-
-
-class _FoldScratch(NamedTuple):
-    """One thread's scratch for grouping a pixel's entries by disk without sorting them.
-
-    ``slot_of`` [M] int32 maps a disk to its row of ``acc`` (-1: not seen in
-    this pixel; reset after each pixel); ``acc`` [E, 7] holds the per-disk
-    sums (A rgb, B rgb, B^Y; B rgb only where V_p and C_p are asked for), ``distinct`` [E] the disks in first-seen order
-    and ``sorted_`` [E] the same disks sorted (:func:`_sort_disks`).
-    """
-
-    slot_of: np.ndarray
-    acc: np.ndarray
-    distinct: np.ndarray
-    sorted_: np.ndarray
-
-
-@njit(cache=True)
-def _fold_scratch(slot_of, n_entries):
-    """A :class:`_FoldScratch` over ``slot_of`` (all -1) with room for ``n_entries`` distinct disks."""
-    return _FoldScratch(slot_of, np.empty((n_entries, 7)), np.empty(n_entries, np.int64),
-                        np.empty(n_entries, np.int64))
-
-
-#: digit width of the radix sort of a pixel's disks
-RADIX_BITS = 11
-#: below this many disks a pixel's disks are sorted by numpy's sort (the radix sort's counts would dominate)
-RADIX_MIN = 512
-
-
-@njit(cache=True)
-def _sort_disks(keys, n, out, num_disks):
-    """``out[:n]`` = the n distinct disk indices keys[:n] (each in [0, num_disks)) in ascending order; keys is scratch.
-
-    A least-significant-digit radix sort, ceil(log2(M) / RADIX_BITS) passes
-    (two below 4 M disks): at N = 512 a pixel has ~5 000 distinct disks,
-    which it sorts about 10x faster than a comparison sort. Distinct keys
-    have one sorted order, so the algorithm never changes an answer.
-    """
-    if n < RADIX_MIN:
-        out[:n] = np.sort(keys[:n])
-        return
-    n_bits = 1
-    while (1 << n_bits) < num_disks:
-        n_bits += 1
-    passes = (n_bits + RADIX_BITS - 1) // RADIX_BITS
-    mask = (1 << RADIX_BITS) - 1
-    count = np.empty(mask + 2, np.int64)
-    src, dst = keys, out
-    if passes % 2 == 0:  # the last pass must write into out
-        out[:n] = keys[:n]
-        src, dst = out, keys
-    for q in range(passes):
-        shift = q * RADIX_BITS
-        count[:] = 0
-        for i in range(n):
-            count[((src[i] >> shift) & mask) + 1] += 1
-        for d in range(mask + 1):
-            count[d + 1] += count[d]
-        for i in range(n):
-            d = (src[i] >> shift) & mask
-            dst[count[d]] = src[i]
-            count[d] += 1
-        src, dst = dst, src
-
-
-@njit(cache=True)
-def _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heuristic, V, C):
-    """Fold one pixel's n_e entries into A, B, B^Y per disk and reduce them to its terms (row j).
-
-    Each disk's sums run over its entries in entry order and the reductions
-    over disks in ascending disk index: the additions of a stable sort by
-    disk (the order of :func:`~.matrices.aggregate_pixels`), without sorting
-    the entries -- only the pixel's distinct disks are sorted.
-    """
-    with_var = V.shape[0] > 0
-    slot_of, acc, distinct = scratch.slot_of, scratch.acc, scratch.distinct
-    n_d = 0
-    for e in range(n_e):
-        k = disk[e]
-        s = slot_of[k]
-        if s < 0:
-            s = n_d
-            slot_of[k] = s
-            distinct[s] = k
-            n_d += 1
-            for q in range(7):
-                acc[s, q] = 0.0
-        r = ray[e]
-        w0, w1, w2 = rho[r, 0] * w[e], rho[r, 1] * w[e], rho[r, 2] * w[e]
-        acc[s, 0] += w0
-        acc[s, 1] += w1
-        acc[s, 2] += w2
-        if with_var:  # B's colour sums feed only V_p and C_p (x0.94 of the fold without them, README M13)
-            acc[s, 3] += w0 * w0
-            acc[s, 4] += w1 * w1
-            acc[s, 5] += w2 * w2
-        y = luminance3(w0, w1, w2)
-        acc[s, 6] += y * y
-    _sort_disks(distinct, n_d, scratch.sorted_, slot_of.shape[0])
-    keys = scratch.sorted_
-    acc0 = acc1 = acc2 = 0.0
-    h = 0.0
-    for i in range(n_d):
-        k = keys[i]
-        s = slot_of[k]
-        slot_of[k] = -1  # clean for the next pixel
-        a0, a1, a2, bl = acc[s, 0], acc[s, 1], acc[s, 2], acc[s, 6]
-        acc0 += a0 * psi[k, 0]
-        acc1 += a1 * psi[k, 1]
-        acc2 += a2 * psi[k, 2]
-        a_y = luminance3(a0, a1, a2)
-        h += max(a_y * a_y - bl, 0.0)
-        if with_var:
-            _add_variance(V, C, j, k, s2, a0, acc[s, 3], 0)
-            _add_variance(V, C, j, k, s2, a1, acc[s, 4], 1)
-            _add_variance(V, C, j, k, s2, a2, acc[s, 5], 2)
-    if ns > 0:
-        indirect[j, 0], indirect[j, 1], indirect[j, 2] = acc0 / ns, acc1 / ns, acc2 / ns
-    heuristic[j] = h
-
-
-@njit(cache=True, inline="always")
-def _add_variance(V, C, j, k, s2, a, b, c):
-    V[j, c] += b * s2[k, c]
-    C[j, c] += max(a * a - b, 0.0) * s2[k, c]
-
-
-@njit(cache=True)
-def _fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, scratch, indirect, heuristic, V, C):
-    """Terms of block pixel j from its own pass-1 samples (weights rho_o, normaliser its ns pass-1 rays)."""
-    p = j
-    n_fb = fb_ptr[p + 1] - fb_ptr[p]
-    disk = fb_idx[fb_ptr[p]: fb_ptr[p + 1]]
-    ray = np.arange(n_fb)
-    if scratch.acc.shape[0] < n_fb:
-        scratch = _fold_scratch(scratch.slot_of, _pow2_at_least(n_fb))
-    _pixel_terms(j, n_fb, disk, ray, np.ones(n_fb), fb_rho[fb_ptr[p]: fb_ptr[p + 1]], psi, s2,
-                 ns, scratch, indirect, heuristic, V, C)
 
 
 @njit(cache=True)
@@ -321,19 +169,26 @@ def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
 QUERY_BATCHES = 8
 
 
+#: entries of a ray's rows the query's prefetch covers: a queried ray has 10.5-10.9 on average (see RAY_ENTRIES);
+#: 8 and 24 took x1.009 and x1.011 the query time of 16 on a captured block (not resolved either way; README M13)
+ROW_AHEAD_ENTRIES = 16
+
+
 @njit(cache=True, inline="always")
 def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
     """Fetch ray r's rows of the query's inputs and outputs into cache (a hint: no other effect).
 
     In the coherent order consecutive rays lie far apart in memory, so each
     ray's rows miss the cache; fetched a batch of rays ahead, those misses overlap
-    the current batch's queries instead of adding to them (README, Method M13, "leaf lists").
+    the current batch's queries instead of adding to them (README, Method M13, "leaf lists"). Every cache line
+    of a row is fetched (a row of three float64 may straddle two; an entry row spans two or three), but of the
+    entry rows only the first :data:`ROW_AHEAD_ENTRIES` entries (README, Method M13, "the fold's rows fetched ahead").
     """
-    prefetch(data_address(orig) + r * orig.strides[0])
-    prefetch(data_address(dirs) + r * dirs.strides[0])
-    prefetch(data_address(band) + r * band.strides[0])
-    prefetch(data_address(ent_disk) + r * ent_disk.strides[0])
-    prefetch(data_address(ent_w) + r * ent_w.strides[0])
+    prefetch_lines(data_address(orig) + r * orig.strides[0], orig.shape[1] * orig.itemsize)
+    prefetch_lines(data_address(dirs) + r * dirs.strides[0], dirs.shape[1] * dirs.itemsize)
+    prefetch_lines(data_address(band) + r * band.strides[0], band.shape[1] * band.itemsize)
+    prefetch_lines(data_address(ent_disk) + r * ent_disk.strides[0], ROW_AHEAD_ENTRIES * ent_disk.itemsize)
+    prefetch_lines(data_address(ent_w) + r * ent_w.strides[0], ROW_AHEAD_ENTRIES * ent_w.itemsize)
     prefetch(data_address(ent_n) + r * ent_n.strides[0])
     prefetch(data_address(ray_hits) + r * ray_hits.strides[0])
 
@@ -419,7 +274,7 @@ def query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, t
                                                          counters, scan)
                     n_scanned += scan
                     while nh > cap:  # re-run with room for every hit, as query_disks does
-                        cap = _pow2_at_least(nh)
+                        cap = pow2_at_least(nh)
                         buf = query_buffer(cap)
                         ray_rec, io_addr, res, tot, sd, sback, sid = _buffer_parts(buf)
                         nh, _, lo, hi, total = query_ray(bvh, ox, oy, oz, wx, wy, wz, band[r, 0], band[r, 1], buf,
@@ -454,7 +309,7 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
         scratch = query_buffer(cap)
         counters = np.zeros(NUM_COUNTERS, np.int64)
         disk, ray, w = np.empty(32 * n, np.int64), np.empty(32 * n, np.int64), np.empty(32 * n)
-        fold = _fold_scratch(slot_of, 32 * n)
+        fold = fold_scratch(slot_of, 32 * n)
         while True:
             j = take(counter)
             if j >= B:
@@ -464,7 +319,7 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
             # "ray loops without reference counts")
             ns, unsup, hits_j, n_tot, requery_hits = _pixel_counts(j, n, E, has_disks, cast, ent_n, ray_hits)
             if requery_hits > 0:
-                cap = max(cap, _pow2_at_least(requery_hits))
+                cap = max(cap, pow2_at_least(requery_hits))
                 if scratch.hits.slot.shape[0] < cap:
                     scratch = query_buffer(cap)
             need = n_tot + cap  # (a re-queried ray writes up to cap entries, from its entries' position on)
@@ -478,12 +333,12 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
                 continue
             if ns == 0:
                 n_support[j] = fb_count[j]
-                _fallback_terms(j, fb_ptr, fb_idx, fb_rho, float(fb_count[j]), psi, s2, fold, indirect, heuristic, V, C)
+                fallback_terms(j, fb_ptr, fb_idx, fb_rho, float(fb_count[j]), psi, s2, fold, indirect, heuristic, V, C)
                 continue
             n_support[j] = ns
             if fold.acc.shape[0] < n_e:
-                fold = _fold_scratch(fold.slot_of, disk.shape[0])
-            _pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
+                fold = fold_scratch(fold.slot_of, disk.shape[0])
+            pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
 
 
 def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
