@@ -1,4 +1,4 @@
-"""The fused disk query + fold (reuse/pixel_fold.py) against query_disks -> aggregate_pixels -> pixel_terms."""
+"""The fused disk query + fold (reuse/pixel_fold.py) against query_disks -> aggregate_pixels -> ReuseMatrices.pixel_terms."""
 
 from __future__ import annotations
 

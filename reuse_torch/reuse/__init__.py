@@ -15,6 +15,7 @@ One concept per module, each importing only those above it in this list:
   variance split (README, Methods M2-M4), rows grouped over windows (M8);
 - :mod:`.aaf_filter`: the AAF filter's tap weights, random picks, the separable
   image and the filter as reuse matrices (README, Method M8);
+- :mod:`.pixel_terms`: a pixel's terms from its reconstruction entries (README, Methods M2-M4);
 - :mod:`.pixel_fold`: the pass-2 disk query fused with the fold of its weights
   into the per-pixel terms, one parallel pass per block of pixels.
 

@@ -25,7 +25,7 @@ reconstruction rays each:
 The pixel matrices are never materialised, and the rows of step 1 hold at
 most :data:`RAY_ENTRIES` entries per ray of one block (a ray with more is queried again in
 step 2), so memory stays at the size of one block's rays. The additions
-happen in the same order as query_disks -> aggregate_pixels -> pixel_terms,
+happen in the same order as query_disks -> aggregate_pixels -> ReuseMatrices.pixel_terms,
 so the terms are equal to the unfused route's bit for bit, whatever the ray
 order and the thread count (tests/test_pixel_fold.py).
 """
@@ -41,7 +41,7 @@ from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, ha
                          leaf_list, native_query, query_buffer, query_ray)
 from .buffers import pow2_at_least
 from .morton import morton_order
-from .pixel_terms import fallback_terms, fold_scratch, pixel_terms
+from .pixel_terms import fallback_terms, fold_entries, fold_scratch
 from .surface_select import _F, NUM_COUNTERS
 from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
 
@@ -338,7 +338,7 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
             n_support[j] = ns
             if fold.acc.shape[0] < n_e:
                 fold = fold_scratch(fold.slot_of, disk.shape[0])
-            pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
+            fold_entries(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
 
 
 def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,

@@ -1,7 +1,7 @@
 """A pixel's terms from its reconstruction entries: the per-disk sums and their reductions (README, Methods M2-M4).
 
 The fold of :mod:`.pixel_fold` hands each pixel's entries (disk k, ray i,
-u_{p,i,k}) here, in the order the unfused route lists them. :func:`pixel_terms`
+u_{p,i,k}) here, in the order the unfused route lists them. :func:`fold_entries`
 groups the weights w_{p,i,k} = c_{p,i} u_{p,i,k} by disk into A_{p,k}, B_{p,k}
 and the luminance B^Y_{p,k} through a disk -> slot map, sorts only the
 distinct disks (:func:`sort_disks`), and reduces them in ascending disk index
@@ -41,7 +41,7 @@ class FoldScratch(NamedTuple):
 def fold_scratch(slot_of, n_entries):
     """A :class:`FoldScratch` over ``slot_of`` (all -1) with room for ``n_entries`` distinct disks."""
     return FoldScratch(slot_of, np.empty((n_entries, 7)), np.empty(n_entries, np.int64),
-                        np.empty(n_entries, np.int64))
+                       np.empty(n_entries, np.int64))
 
 
 #: digit width of the radix sort of a pixel's disks
@@ -55,7 +55,7 @@ def sort_disks(keys, n, out, num_disks):
     """``out[:n]`` = the n distinct disk indices keys[:n] (each in [0, num_disks)) in ascending order; keys is scratch.
 
     A least-significant-digit radix sort, ceil(log2(M) / RADIX_BITS) passes
-    (two below 4 M disks): at N = 512 a pixel has ~5 000 distinct disks,
+    (two below 4 M disks): at N = 512 a pixel has ~4 200 distinct disks,
     which it sorts about 10x faster than a comparison sort. Distinct keys
     have one sorted order, so the algorithm never changes an answer.
     """
@@ -86,7 +86,7 @@ def sort_disks(keys, n, out, num_disks):
         src, dst = dst, src
 
 
-#: iterations ahead at which the fold prefetches the disk-indexed rows it will read (:func:`pixel_terms`). On a
+#: iterations ahead at which the fold prefetches the disk-indexed rows it will read (:func:`fold_entries`). On a
 #: captured block of 2^19 rays (2 threads, alternated in one process, the same bits) the fold with it took x0.51
 #: (boxes_room) and x0.67 (Cornell box) of its time without; 64 against 32 ahead x0.96, 16 against 32 x1.17, 128
 #: against 64 x1.03; fetching both cache lines a row may straddle, against its first alone, x0.89 (README, Method M13)
@@ -94,7 +94,7 @@ FOLD_AHEAD = 64
 
 
 @njit(cache=True)
-def pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heuristic, V, C):
+def fold_entries(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heuristic, V, C):
     """Fold one pixel's n_e entries into A, B, B^Y per disk and reduce them to its terms (row j).
 
     Each disk's sums run over its entries in entry order and the reductions
@@ -104,7 +104,7 @@ def pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heuri
 
     Both loops read rows of disk-indexed arrays (``slot_of`` [M], psi and
     s_k^2 [M, 3]) in an order the hardware cannot predict: at N = 512 a pixel's
-    ~5 000 entries touch ~4 000 distinct disks spread over the whole scene. So each
+    ~5 300 entries touch ~4 200 distinct disks (``boxes_room``, M_p = 4) spread over the whole scene. So each
     loop prefetches the rows :data:`FOLD_AHEAD` iterations ahead (a hint: no
     other effect), and their cache misses overlap the work in between (README,
     Method M13, "the fold's rows fetched ahead").
@@ -167,18 +167,20 @@ def pixel_terms(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heuri
 
 @njit(cache=True, inline="always")
 def _add_variance(V, C, j, k, s2, a, b, c):
+    """Disk k's share of V_p and C_p in channel c (README, Method M3): B s_k^2 and max(A^2 - B, 0) s_k^2."""
     V[j, c] += b * s2[k, c]
     C[j, c] += max(a * a - b, 0.0) * s2[k, c]
 
 
 @njit(cache=True)
 def fallback_terms(j, fb_ptr, fb_idx, fb_rho, ns, psi, s2, scratch, indirect, heuristic, V, C):
-    """Terms of block pixel j from its own pass-1 samples (weights rho_o, normaliser its ns pass-1 rays)."""
+    """Terms of block pixel j from its own pass-1 samples (weights rho_o, normaliser its ns pass-1 rays): the
+    fallback of a pixel with no supported reconstruction ray (README, Method M6, pass 2, step 6)."""
     p = j
     n_fb = fb_ptr[p + 1] - fb_ptr[p]
     disk = fb_idx[fb_ptr[p]: fb_ptr[p + 1]]
     ray = np.arange(n_fb)
     if scratch.acc.shape[0] < n_fb:
         scratch = fold_scratch(scratch.slot_of, pow2_at_least(n_fb))
-    pixel_terms(j, n_fb, disk, ray, np.ones(n_fb), fb_rho[fb_ptr[p]: fb_ptr[p + 1]], psi, s2,
+    fold_entries(j, n_fb, disk, ray, np.ones(n_fb), fb_rho[fb_ptr[p]: fb_ptr[p + 1]], psi, s2,
                  ns, scratch, indirect, heuristic, V, C)
