@@ -216,7 +216,14 @@ CACHE_LINE = 64
 def prefetch_lines(address, nbytes):
     """:func:`prefetch` every cache line of the ``nbytes`` bytes at ``address``: a row of three float64 (24 bytes)
     straddles two lines at two rows in eight, which a hint for its first byte alone leaves to miss."""
-    line = address - address % CACHE_LINE
+    line = address & -CACHE_LINE  # the line holding it (a mask: numba's % is a floor modulo, with sign fix-ups)
     while line < address + nbytes:
         prefetch(line)
         line += CACHE_LINE
+
+
+@njit(cache=True, inline="always")
+def prefetch_row(a, r, nbytes=-1):
+    """:func:`prefetch_lines` of row r of the array ``a``: its first ``nbytes`` bytes, by default the whole row
+    (``a.strides[0]`` bytes: one element of a 1-d array, a row of a C-contiguous 2-d one)."""
+    prefetch_lines(data_address(a) + r * a.strides[0], a.strides[0] if nbytes < 0 else nbytes)

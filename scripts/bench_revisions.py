@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import subprocess
 import sys
 import tarfile
@@ -33,6 +32,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from reuse_torch.stats import mean_se
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,11 +73,9 @@ def pass2_runner(package: str, scene_name: str, res: int, mp: int, n: int):
 
 
 def log_ratio_summary(ratios: list[float]) -> str:
-    """Median ratio, mean log ratio +- its standard error, and z."""
-    logs = np.log(ratios)
-    se = logs.std(ddof=1) / math.sqrt(len(logs)) if len(logs) > 1 else math.nan
-    z = logs.mean() / se if se > 0 else math.nan
-    return f"x{np.median(ratios):.3f} (mean log ratio {logs.mean():+.3f} +- {se:.3f}, z = {z:+.1f})"
+    """Median ratio, mean log ratio +- its standard error, and z (:func:`reuse_torch.stats.mean_se`)."""
+    log = mean_se(np.log(ratios))
+    return f"x{np.median(ratios):.3f} (mean log ratio {log.value:+.3f} +- {log.se:.3f}, z = {log.z:+.1f})"
 
 
 def compare(runs: dict, labels: tuple[str, str], scene_name: str, pairs: int) -> None:

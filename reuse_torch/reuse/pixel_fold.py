@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..native import data_address, prefetch, prefetch_lines
+from ..native import data_address, prefetch_row
 from ..work_queue import new_counter, take
 from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, has_native_query,
                          leaf_list, native_query, query_buffer, query_ray)
@@ -184,13 +184,13 @@ def _prefetch_rows(r, orig, dirs, band, ent_disk, ent_w, ent_n, ray_hits):
     of a row is fetched (a row of three float64 may straddle two; an entry row spans two or three), but of the
     entry rows only the first :data:`ROW_AHEAD_ENTRIES` entries (README, Method M13, "the fold's rows fetched ahead").
     """
-    prefetch_lines(data_address(orig) + r * orig.strides[0], orig.shape[1] * orig.itemsize)
-    prefetch_lines(data_address(dirs) + r * dirs.strides[0], dirs.shape[1] * dirs.itemsize)
-    prefetch_lines(data_address(band) + r * band.strides[0], band.shape[1] * band.itemsize)
-    prefetch_lines(data_address(ent_disk) + r * ent_disk.strides[0], ROW_AHEAD_ENTRIES * ent_disk.itemsize)
-    prefetch_lines(data_address(ent_w) + r * ent_w.strides[0], ROW_AHEAD_ENTRIES * ent_w.itemsize)
-    prefetch(data_address(ent_n) + r * ent_n.strides[0])
-    prefetch(data_address(ray_hits) + r * ray_hits.strides[0])
+    prefetch_row(orig, r)
+    prefetch_row(dirs, r)
+    prefetch_row(band, r)
+    prefetch_row(ent_disk, r, ROW_AHEAD_ENTRIES * ent_disk.itemsize)
+    prefetch_row(ent_w, r, ROW_AHEAD_ENTRIES * ent_w.itemsize)
+    prefetch_row(ent_n, r)
+    prefetch_row(ray_hits, r)
 
 
 @njit(cache=True, inline="always")

@@ -111,6 +111,8 @@ def fold_entries(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heur
     """
     with_var = V.shape[0] > 0
     slot_of, acc, distinct = scratch.slot_of, scratch.acc, scratch.distinct
+    # the bases of the row addresses taken once: native.prefetch_row, which takes them per call, made the fold
+    # x1.025 (z = 5.3, captured block)
     at_slot, at_psi, at_s2 = data_address(slot_of), data_address(psi), data_address(s2)
     n_d = 0
     for e in range(n_e):
