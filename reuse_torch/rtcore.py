@@ -1,4 +1,4 @@
-"""Embree's C API inside numba kernels: one ray per call, no Python between rays (README, Method M13).
+"""Embree's C API inside numba kernels: one ray (or a packet of 8) per call, no Python between rays (README, Method M13).
 
 embreex (:mod:`reuse_torch.tracer`) traces batches of numpy rays from Python.
 A kernel that traces a whole path per thread needs Embree from compiled code,
@@ -13,6 +13,14 @@ or the shadow distance, mask ~0, NULL arguments), so the hits are the same.
 RTCRayHit layout (Embree 4, ``rtcore_ray.h``; float32 / uint32 words, 16-byte aligned):
 ray ``org[0:3] tnear dir[4:7] time tfar mask id flags`` (words 0-11), hit
 ``Ng[12:15] u v primID geomID instID...`` (words 12-19 and up).
+
+Packets of :data:`PACKET` = 8 rays (``rtcIntersect8`` / ``rtcOccluded8``) serve
+rays that run close together, as a pixel's camera rays and shadow rays do
+(README, Method M13, "camera and shadow rays in packets"). RTCRayHit8 is the
+same fields, each an array of 8 lanes (structure of arrays, 32-byte aligned):
+field j of lane i is word 8 j + i. Embree's packet traversal runs the same
+watertight triangle test per lane as its single-ray one, so a packet's hits
+are the single rays' hits bit for bit (``tests/test_rtcore.py`` checks it).
 """
 
 from __future__ import annotations
@@ -27,7 +35,11 @@ import numba
 import numpy as np
 from numba import types
 
-RAYHIT_WORDS = 32  # 128 bytes: RTCRayHit (64-80 bytes) with room to align it to 16 bytes
+RAYHIT_WORDS = 24  # RTCRayHit: 20 words (80 bytes), with room
+PACKET = 8  # rays per packet
+PACKET_FIELDS = 24  # RTCRayHit8: 12 ray fields, 7-9 hit fields (instID, instPrimID by build), with room
+PACKET_ALIGN = 32  # bytes (RTCRayHit8 and the valid mask)
+W_TFAR, W_MASK, W_ID, W_FLAGS, W_U, W_V, W_PRIM, W_GEOM, W_INST = 8, 9, 10, 11, 15, 16, 17, 18, 19  # field numbers
 INVALID_ID = 0xFFFFFFFF
 TFAR_INFINITE = np.float32(1e37)  # embreex's tfar for closest-hit queries
 RTC_SCENE_FLAG_ROBUST = 1 << 2
@@ -74,6 +86,9 @@ _LIB = _load()
 # pointers travel as 64-bit integers (the same registers in the x86-64 and AArch64 C ABIs)
 _intersect1 = types.ExternalFunction("rtcIntersect1", types.void(types.uint64, types.uint64, types.uint64))
 _occluded1 = types.ExternalFunction("rtcOccluded1", types.void(types.uint64, types.uint64, types.uint64))
+_packet_sig = types.void(types.uint64, types.uint64, types.uint64, types.uint64)  # (valid, scene, rayhit, args)
+_intersect8 = types.ExternalFunction("rtcIntersect8", _packet_sig)
+_occluded8 = types.ExternalFunction("rtcOccluded8", _packet_sig)
 
 
 class RtcScene:
@@ -121,11 +136,17 @@ def _release(lib: ctypes.CDLL, scene: int, device: int) -> None:
 
 
 @numba.njit(cache=True)
+def _aligned(n, dtype, align):
+    """n elements of ``dtype`` starting at an ``align``-byte boundary (a view into a slightly larger array)."""
+    raw = np.empty(n + align, dtype)  # align elements: room for any skip
+    skip = ((align - raw.ctypes.data % align) % align) // raw.itemsize
+    return raw[skip:skip + n]
+
+
+@numba.njit(cache=True)
 def new_rayhit() -> tuple:
     """A 16-byte aligned RTCRayHit buffer: (float32 words [>= 20], uint32 view, its address)."""
-    raw = np.empty(RAYHIT_WORDS, np.float32)
-    skip = ((16 - raw.ctypes.data % 16) % 16) // 4
-    f = raw[skip:skip + 24]
+    f = _aligned(RAYHIT_WORDS, np.float32, 16)
     return f, f.view(np.uint32), np.uint64(f.ctypes.data)
 
 
@@ -154,3 +175,56 @@ def occluded1(scene, f, w, addr, ox, oy, oz, dx, dy, dz, tmax) -> bool:
     _set_ray(f, w, ox, oy, oz, dx, dy, dz, np.float32(tmax))
     _occluded1(scene, addr, np.uint64(0))
     return f[8] < 0.0
+
+
+@numba.njit(cache=True)
+def new_packet() -> tuple:
+    """An RTCRayHit8 buffer and its valid mask: (float32 words, uint32 view, address, valid int32 [8], its address).
+
+    Lane i of field j is word ``PACKET * j + i``; valid[i] = -1 marks lane i
+    traced, 0 left out (Embree reads and writes only the valid lanes).
+    """
+    f = _aligned(PACKET * PACKET_FIELDS, np.float32, PACKET_ALIGN)
+    valid = _aligned(PACKET, np.int32, PACKET_ALIGN)
+    valid[:] = 0
+    return f, f.view(np.uint32), np.uint64(f.ctypes.data), valid, np.uint64(valid.ctypes.data)
+
+
+@numba.njit(cache=True, inline="always")
+def set_lane(f, w, valid, i, ox, oy, oz, dx, dy, dz, tfar):
+    """Ray (o, d) with tfar (float32) into lane i of a packet, set as :func:`intersect1` sets a single ray; marks it valid."""
+    K = PACKET
+    f[i], f[K + i], f[2 * K + i], f[3 * K + i] = np.float32(ox), np.float32(oy), np.float32(oz), np.float32(0.0)
+    f[4 * K + i], f[5 * K + i], f[6 * K + i], f[7 * K + i] = np.float32(dx), np.float32(dy), np.float32(dz), np.float32(0.0)
+    f[W_TFAR * K + i] = tfar
+    w[W_MASK * K + i], w[W_ID * K + i], w[W_FLAGS * K + i] = np.uint32(INVALID_ID), np.uint32(0), np.uint32(0)
+    w[W_PRIM * K + i] = w[W_GEOM * K + i] = w[W_INST * K + i] = np.uint32(INVALID_ID)
+    valid[i] = -1
+
+
+@numba.njit(cache=True, inline="always")
+def intersect8(scene, addr, valid_addr):
+    """Closest hits of a packet's valid lanes (read them with :func:`lane_hit`)."""
+    _intersect8(valid_addr, scene, addr, np.uint64(0))
+
+
+@numba.njit(cache=True, inline="always")
+def occluded8(scene, addr, valid_addr):
+    """Occlusion of a packet's valid lanes (read them with :func:`lane_occluded`)."""
+    _occluded8(valid_addr, scene, addr, np.uint64(0))
+
+
+@numba.njit(cache=True, inline="always")
+def lane_hit(f, w, i):
+    """Lane i's closest hit after :func:`intersect8`: (prim [-1: miss], t, u, v), as :func:`intersect1` returns it."""
+    K = PACKET
+    t, u, v = np.float64(f[W_TFAR * K + i]), np.float64(f[W_U * K + i]), np.float64(f[W_V * K + i])
+    if w[W_PRIM * K + i] == np.uint32(INVALID_ID):
+        return -1, t, u, v
+    return np.int64(w[W_PRIM * K + i]), t, u, v
+
+
+@numba.njit(cache=True, inline="always")
+def lane_occluded(f, i) -> bool:
+    """Lane i's answer after :func:`occluded8` (Embree sets an occluded ray's tfar to -inf)."""
+    return f[W_TFAR * PACKET + i] < 0.0

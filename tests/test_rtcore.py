@@ -27,18 +27,55 @@ def _trace(scene, o, d, tmax, prim, t, uv, occluded):
         occluded[r] = rtcore.occluded1(scene, f32, w32, addr, o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tmax[r])
 
 
+@numba.njit
+def _trace_packets(scene, o, d, tmax, lanes, prim, t, uv, occluded):
+    """The rays in packets of ``lanes`` valid lanes (the others left out), closest hit then occlusion."""
+    K = rtcore.PACKET
+    f, w, addr, valid, valid_addr = rtcore.new_packet()
+    for g0 in range(0, o.shape[0], lanes):
+        for test in range(2):
+            valid[:] = 0
+            for i in range(min(lanes, o.shape[0] - g0)):
+                r = g0 + i
+                tfar = rtcore.TFAR_INFINITE if test == 0 else np.float32(tmax[r])
+                rtcore.set_lane(f, w, valid, (i * 3) % K, o[r, 0], o[r, 1], o[r, 2], d[r, 0], d[r, 1], d[r, 2], tfar)
+            if test == 0:
+                rtcore.intersect8(scene, addr, valid_addr)
+            else:
+                rtcore.occluded8(scene, addr, valid_addr)
+            for i in range(min(lanes, o.shape[0] - g0)):
+                r, lane = g0 + i, (i * 3) % K
+                if test == 0:
+                    prim[r], t[r], uv[r, 0], uv[r, 1] = rtcore.lane_hit(f, w, lane)
+                else:
+                    occluded[r] = rtcore.lane_occluded(f, lane)
+
+
+def _random_rays(scale, R=20000, seed=2):
+    rs = np.random.default_rng(seed)
+    o = rs.uniform(-2, 2, (R, 3)) * scale
+    d = rs.normal(size=(R, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o, d, rs.uniform(0, 3, R) * scale
+
+
+def _kernel_hits(tracer, o, d, tmax, lanes=0):
+    """(prim, t, uv, occluded) of the rays traced one by one (lanes = 0) or in packets of ``lanes`` valid lanes."""
+    R = len(o)
+    out = np.empty(R, np.int64), np.empty(R), np.empty((R, 2)), np.empty(R, np.bool_)
+    if lanes:
+        _trace_packets(tracer.rtc.handle, o, d, tmax, lanes, *out)
+    else:
+        _trace(tracer.rtc.handle, o, d, tmax, *out)
+    return out
+
+
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
 def test_kernel_hits_equal_the_tracer(scale):
     scene = random_scene(5, scale=scale)
     tracer = Tracer(scene)
-    rs = np.random.default_rng(2)
-    R = 20000
-    o = rs.uniform(-2, 2, (R, 3)) * scale
-    d = rs.normal(size=(R, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    tmax = rs.uniform(0, 3, R) * scale
-    prim, t, uv, occ = np.empty(R, np.int64), np.empty(R), np.empty((R, 2)), np.empty(R, np.bool_)
-    _trace(tracer.rtc.handle, o, d, tmax, prim, t, uv, occ)
+    o, d, tmax = _random_rays(scale)
+    prim, t, uv, occ = _kernel_hits(tracer, o, d, tmax)
     h = tracer.intersect(torch.from_numpy(o), torch.from_numpy(d))
     assert 0.1 < h.mask.double().mean() < 0.95
     np.testing.assert_array_equal(prim, h.prim.numpy())
@@ -48,6 +85,19 @@ def test_kernel_hits_equal_the_tracer(scale):
     ref = tracer.occluded(torch.from_numpy(o), torch.from_numpy(d), torch.from_numpy(tmax)).numpy()
     assert 0.1 < ref.mean() < 0.9
     np.testing.assert_array_equal(occ, ref)
+
+
+@pytest.mark.parametrize("scale, lanes", [(1e-3, 8), (1.0, 8), (1e3, 8), (1.0, 5), (1.0, 1)])
+def test_packets_equal_single_rays(scale, lanes):
+    """rtcIntersect8 / rtcOccluded8 (the pass-2 kernel's camera and shadow rays) give the single rays' answers bit
+    for bit, full packets and packets with lanes left out (the lanes placed out of order)."""
+    tracer = Tracer(random_scene(5, scale=scale))
+    o, d, tmax = _random_rays(scale)
+    one, packed = _kernel_hits(tracer, o, d, tmax), _kernel_hits(tracer, o, d, tmax, lanes)
+    assert 0.1 < (one[0] >= 0).mean() < 0.95 and 0.1 < one[3].mean() < 0.9
+    hit = one[0] >= 0
+    for a, b in ((one[0], packed[0]), (one[1], packed[1]), (one[2][hit], packed[2][hit]), (one[3], packed[3])):
+        np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))  # the same bits (u, v: of hits only)
 
 
 def test_uniform_equals_the_numpy_specification():
