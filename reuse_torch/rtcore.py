@@ -5,7 +5,7 @@ A kernel that traces a whole path per thread needs Embree from compiled code,
 so this module loads the same Embree 4 library embreex ships, builds the
 scene through ctypes exactly as embreex does (flat triangle soup, 16-byte
 vertex stride, ``RTC_SCENE_FLAG_ROBUST``, default build quality) and declares
-``rtcIntersect1`` / ``rtcOccluded1`` as external symbols numba links by name
+``rtcIntersect1`` / ``rtcOccluded1`` and their 8-ray packet forms as external symbols numba links by name
 (so kernels that call them stay cacheable). Rays are set up exactly as
 embreex's ``run`` sets them (float32 origin and direction, tnear 0, tfar 1e37
 or the shadow distance, mask ~0, NULL arguments), so the hits are the same.
@@ -15,12 +15,14 @@ ray ``org[0:3] tnear dir[4:7] time tfar mask id flags`` (words 0-11), hit
 ``Ng[12:15] u v primID geomID instID...`` (words 12-19 and up).
 
 Packets of :data:`PACKET` = 8 rays (``rtcIntersect8`` / ``rtcOccluded8``) serve
-rays that run close together, as a pixel's camera rays and shadow rays do
-(README, Method M13, "camera and shadow rays in packets"). RTCRayHit8 is the
-same fields, each an array of 8 lanes (structure of arrays, 32-byte aligned):
-field j of lane i is word 8 j + i. Embree's packet traversal runs the same
-watertight triangle test per lane as its single-ray one, so a packet's hits
-are the single rays' hits bit for bit (``tests/test_rtcore.py`` checks it).
+rays traced together, as ILFR pass 2 traces 8 consecutive rays of a pixel
+(README, Method M13, "rays in packets"). RTCRayHit8 is the same fields, each
+an array of 8 lanes (structure of arrays, 32-byte aligned): field j of lane i
+is word 8 j + i. Embree's packet traversal runs the same watertight triangle
+test per lane as its single-ray one. Embree does not promise equal answers
+(two faces at equal t could be reported in traversal order), but on every
+ray measured a packet's hits were the single rays' bit for bit
+(``tests/test_rtcore.py`` checks scattered and coherent rays).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from numba import types
 
 RAYHIT_WORDS = 24  # RTCRayHit: 20 words (80 bytes), with room
 PACKET = 8  # rays per packet
-PACKET_FIELDS = 24  # RTCRayHit8: 12 ray fields, 7-9 hit fields (instID, instPrimID by build), with room
+PACKET_FIELDS = 24  # RTCRayHit8: 12 ray fields, 8-9 hit fields (instPrimID by build), with room
 PACKET_ALIGN = 32  # bytes (RTCRayHit8 and the valid mask)
 W_TFAR, W_MASK, W_ID, W_FLAGS, W_U, W_V, W_PRIM, W_GEOM, W_INST = 8, 9, 10, 11, 15, 16, 17, 18, 19  # field numbers
 INVALID_ID = 0xFFFFFFFF
@@ -95,7 +97,7 @@ class RtcScene:
     """An Embree scene of the triangle soup ``vertices`` [F, 3, 3] (float64, rounded to float32 as embreex does).
 
     ``handle`` is the RTCScene pointer as an integer, the first argument of
-    :func:`intersect1` and :func:`occluded1`. Freed with the object (keep it
+    :func:`intersect1`, :func:`occluded1`, :func:`intersect8` and :func:`occluded8`. Freed with the object (keep it
     alive while a kernel uses its handle).
     """
 

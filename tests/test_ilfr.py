@@ -278,6 +278,28 @@ def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16
         assert np.array_equal(getattr(part, name), getattr(block, name)[rows]), name
 
 
+@pytest.mark.parametrize("steps", [1, 2, 3, 4, 5])
+def test_a_rays_trace_does_not_depend_on_the_rays_beside_it_in_its_packet(cornell16, steps):
+    """The trace kernel traces 8 consecutive rays as one Embree packet (README, Method M13, "rays in packets"):
+    each ray's row, at every ``steps``, must be the same whichever rays share its packet. n = 5 and a block
+    shifted by one pixel put every ray beside other rays (and in another lane), with camera rays that miss,
+    black and emitting faces and shadow rays not cast among them (a lane left valid from the group before, or a
+    lane read at the wrong index, changes some rows)."""
+    from reuse_torch import rng, rtcore
+    from reuse_torch.integrators import ilfr_pass2
+
+    scene, tracer = cornell16
+    n, P, key = 5, scene.camera.num_pixels, rng.stream_key(9, rng.PASS_RECONSTRUCT)
+    assert n % rtcore.PACKET != 0
+    whole = ilfr_pass2._trace_block(scene, tracer, np.arange(P), n, key, ilfr_pass2._Clock(), steps=steps)
+    shifted = ilfr_pass2._trace_block(scene, tracer, np.arange(1, P), n, key, ilfr_pass2._Clock(), steps=steps)
+    for name in ("orig", "dirs", "cast", "band", "rho", "light"):
+        assert np.array_equal(getattr(shifted, name), getattr(whole, name)[n:]), name
+    if steps == 5:
+        ray = np.abs(whole.dirs).sum(1) > 0
+        assert 0 < ray.sum() < len(ray) and whole.cast.any() and (whole.light > 0).any()
+
+
 def test_the_trace_kernel_is_the_same_for_any_thread_count(cornell16):
     """The kernel's threads take its blocks of rays from a shared counter: no output row may depend on how many
     (1 to more work items than blocks, and a last block that is not full)."""

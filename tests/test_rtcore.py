@@ -51,10 +51,15 @@ def _trace_packets(scene, o, d, tmax, lanes, prim, t, uv, occluded):
                     occluded[r] = rtcore.lane_occluded(f, lane)
 
 
-def _random_rays(scale, R=20000, seed=2):
+def _random_rays(scale, R=20003, seed=2, coherent=False):
+    """R rays: origins uniform in [-2, 2]^3 and directions uniform (or, ``coherent``, one origin per 64 rays and
+    directions within about 0.01 rad of one axis, as a pixel's camera rays), scaled; tmax uniform in [0, 3)."""
     rs = np.random.default_rng(seed)
     o = rs.uniform(-2, 2, (R, 3)) * scale
     d = rs.normal(size=(R, 3))
+    if coherent:
+        o = np.repeat(o[::64], 64, axis=0)[:R]
+        d = np.repeat(d[::64], 64, axis=0)[:R] + 0.01 * rs.normal(size=(R, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return o, d, rs.uniform(0, 3, R) * scale
 
@@ -87,12 +92,16 @@ def test_kernel_hits_equal_the_tracer(scale):
     np.testing.assert_array_equal(occ, ref)
 
 
-@pytest.mark.parametrize("scale, lanes", [(1e-3, 8), (1.0, 8), (1e3, 8), (1.0, 5), (1.0, 1)])
-def test_packets_equal_single_rays(scale, lanes):
-    """rtcIntersect8 / rtcOccluded8 (the pass-2 kernel's camera and shadow rays) give the single rays' answers bit
-    for bit, full packets and packets with lanes left out (the lanes placed out of order)."""
+@pytest.mark.parametrize("scale, lanes, coherent", [(1e-3, 8, False), (1.0, 8, False), (1e3, 8, False),
+                                                     (1.0, 5, False), (1.0, 1, False), (1e-3, 8, True),
+                                                     (1.0, 8, True), (1e3, 8, True), (1.0, 5, True)])
+def test_packets_equal_single_rays(scale, lanes, coherent):
+    """rtcIntersect8 / rtcOccluded8 (the pass-2 kernel's camera, shadow and reconstruction rays) gave the single
+    rays' answers bit for bit, full packets and packets with lanes left out (the lanes placed out of order), on
+    scattered rays and on bundles as coherent as a pixel's camera rays (where Embree traverses the packet as
+    one). Embree does not promise it (two faces at equal t may be reported by traversal order); this measures it."""
     tracer = Tracer(random_scene(5, scale=scale))
-    o, d, tmax = _random_rays(scale)
+    o, d, tmax = _random_rays(scale, coherent=coherent)
     one, packed = _kernel_hits(tracer, o, d, tmax), _kernel_hits(tracer, o, d, tmax, lanes)
     assert 0.1 < (one[0] >= 0).mean() < 0.95 and 0.1 < one[3].mean() < 0.9
     hit = one[0] >= 0

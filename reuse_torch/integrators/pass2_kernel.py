@@ -55,7 +55,7 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
     The parallel loop's body calls this once per block: a first version that
     called a per-ray function from the body took 3x as long for step 1.
     The block goes a group of :data:`~reuse_torch.rtcore.PACKET` consecutive
-    rays (of one pixel, or two) at a time, each step for the whole group: the
+    rays (of one pixel or a few) at a time, each step for the whole group: the
     group's camera rays are one Embree packet, its NEE shadow rays (from
     nearly one point x) a second and its reconstruction rays a third (README,
     Method M13, "rays in packets"). A packet's hits are the single rays' bit
