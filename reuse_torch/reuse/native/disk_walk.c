@@ -210,7 +210,10 @@ static inline __attribute__((always_inline)) int64_t group4_hits(const Slots *d,
 #if RECORD_COMPRESSED
 /* group4_hits on slots s .. s + 7 at once, in 512-bit lanes, where eight slots are free in the buffer (else as two
  * groups of four): the same operations lane by lane, and compression keeps the lanes' order, so the same hits in
- * the same order. Fewer, longer groups mean half the loop's branches on whether a group hit (README, Method M13). */
+ * the same order. It has no branch on whether the group hit: a group without a hit stores its (empty) compressed
+ * lanes at position n and leaves n as it was. Which groups hit nothing follows no pattern a branch predictor can
+ * learn, and the lanes' sqrt and division cost less than its misses did (README, Method M13, "the disk test without
+ * branches"). */
 static inline __attribute__((always_inline)) int64_t group8_hits(const Slots *d, const RayLanes *r, int64_t s,
                                                                   int64_t s1, int64_t n, const Hits *o) {
     if (n + 8 > o->cap) {
@@ -241,10 +244,8 @@ static inline __attribute__((always_inline)) int64_t group8_hits(const Slots *d,
                                      _mm512_mul_pd(qz, qz));
     ok &= (__mmask8)~_mm512_cmp_pd_mask(d2, _mm512_loadu_pd(d->R2 + s), _CMP_GT_OQ); /* a NaN d2 passes, as above */
     if (s1 - s < 8) ok &= (__mmask8)((1u << (s1 - s)) - 1);
-    if (!ok) return n;
     const __m512d dist = _mm512_sqrt_pd(d2), f = _mm512_div_pd(dist, _mm512_loadu_pd(d->RR + s));
     const __mmask8 k = ok & _mm512_cmp_pd_mask(f, _mm512_set1_pd(1.0), _CMP_LT_OQ);
-    if (!k) return n;
     const __m512d z = _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(vwx, hx), _mm512_mul_pd(vwy, hy)),
                                     _mm512_mul_pd(vwz, hz));
     const __m512i slot = _mm512_add_epi64(_mm512_set1_epi64(s), _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7));
@@ -266,15 +267,22 @@ static inline __attribute__((always_inline)) int64_t group8_hits(const Slots *d,
 #define GROUP_HITS group4_hits
 #endif
 
-/* the disk test on binary leaf b's slots, a group at a time (four slots, or eight with AVX-512) */
-static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
-                                                                int64_t n, const Hits *o) {
-    const int64_t s0 = d->start[b], s1 = s0 + d->count[b];
-    /* the leaf's disk indices, which step 2 reads for the hits: fetched while the leaf is tested */
+/* the disk test on slots s0 .. s1 - 1 (one leaf's, or adjacent leaves'), a group at a time (four slots, or eight
+ * with AVX-512) */
+static inline __attribute__((always_inline)) int64_t range_hits(const Slots *d, const RayLanes *r, int64_t s0,
+                                                                 int64_t s1, int64_t n, const Hits *o) {
+    if (s1 <= s0) return n;
+    /* the disk indices, which step 2 reads for the hits: fetched while the slots are tested */
     _mm_prefetch((const char *)(d->disk_index + s0), _MM_HINT_T0);
     _mm_prefetch((const char *)(d->disk_index + s1 - 1), _MM_HINT_T0);
     for (int64_t s = s0; s < s1; s += LEAF_GROUP) n = GROUP_HITS(d, r, s, s1, n, o);
     return n;
+}
+
+/* the disk test on binary leaf b's slots */
+static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
+                                                                int64_t n, const Hits *o) {
+    return range_hits(d, r, d->start[b], d->start[b] + d->count[b], n, o);
 }
 
 /* Step 1 by the 4-wide walk from the root */
@@ -384,17 +392,21 @@ static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tr
     const Slots d = slots_of(tree);
     const Hits o = hits_of(io);
     const RayLanes r = ray_lanes(ray);
-    int64_t n = 0;
+    int64_t n = 0, lo = 0, hi = 0; /* slots lo .. hi - 1: the leaves met and not yet tested */
     for (int64_t g = 0; g < n_list; g += 4) {
         int m = box4(list_box + 24 * (g / 4), &r); /* group g / 4 of the list: lanes as a node's */
         if (n_list - g < 4) m &= (1 << (n_list - g)) - 1;
         while (m) {
-            const int i = __builtin_ctz(m);
+            const int64_t b = list_leaf[g + __builtin_ctz(m)];
             m &= m - 1;
-            n = leaf_hits(&d, &r, list_leaf[g + i], n, &o);
+            if (d.start[b] != hi) { /* not the slots right after the last leaf's: test those, start anew */
+                n = range_hits(&d, &r, lo, hi, n, &o);
+                lo = d.start[b];
+            }
+            hi = d.start[b] + d.count[b];
         }
     }
-    return n;
+    return range_hits(&d, &r, lo, hi, n, &o);
 }
 
 int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) { return walk4(tree, ray, io); }
