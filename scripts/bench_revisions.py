@@ -15,7 +15,9 @@ falls on both alike.
 
 Printed per pair: the wall and CPU times and their ratios new / old; per
 scene: the median ratio and the mean of log(new / old) with its standard error
-and z (README, Standards: a change is resolved at |z| >= 2). The machine's
+and z (README, Standards: a change is resolved at |z| >= 2), for the whole of
+pass 2 and, from the same pairs, for each of its parts (``Reconstruction.timings``:
+trace and shade, disk query + fold, bookkeeping; wall time). The machine's
 speed swings by up to 1.5x within minutes here, which is why single runs, and
 rates compared across runs, do not measure a change of a few per cent.
 """
@@ -56,7 +58,8 @@ def export_revision(rev: str, into: Path) -> str:
 
 
 def pass2_runner(package: str, scene_name: str, res: int, mp: int, n: int):
-    """A function that renders pass 2 with ``package`` and returns (wall s, CPU s, image [P, 3])."""
+    """A function that renders pass 2 with ``package`` and returns (wall s, CPU s, image [P, 3], the wall s of each
+    part, ``Reconstruction.timings``: trace and shade, disk query + fold, bookkeeping)."""
     m = lambda sub: importlib.import_module(package + sub)  # noqa: E731
     scene = m(".scene").get_scene(scene_name, res, res)
     tracer = m(".tracer").Tracer(scene)
@@ -67,7 +70,8 @@ def pass2_runner(package: str, scene_name: str, res: int, mp: int, n: int):
     def run():
         wall, cpu = time.perf_counter(), time.process_time()
         rec = ilfr.reconstruct(scene, tracer, disks, n, seed=1)
-        return time.perf_counter() - wall, time.process_time() - cpu, rec.direct + rec.terms.indirect
+        parts = {part: spent[0] for part, spent in rec.timings.items()}
+        return time.perf_counter() - wall, time.process_time() - cpu, rec.direct + rec.terms.indirect, parts
 
     return run
 
@@ -83,16 +87,21 @@ def compare(runs: dict, labels: tuple[str, str], scene_name: str, pairs: int) ->
     a, b = runs[old](), runs[new]()
     if not np.array_equal(a[2], b[2]):
         sys.exit(f"bench_revisions: {scene_name}: the two revisions' pass-2 images differ")
-    wall, cpu = [], []
+    wall, cpu, part_wall = [], [], {part: [] for part in a[3] if part in b[3]}
     for i in range(pairs):
         t = {}
         for which in (old, new) if i % 2 == 0 else (new, old):
-            t[which] = runs[which]()[:2]
+            spent = runs[which]()
+            t[which] = spent[0], spent[1], spent[3]
         wall.append(t[new][0] / t[old][0])
         cpu.append(t[new][1] / t[old][1])
+        for part, ratios in part_wall.items():
+            ratios.append(t[new][2][part] / t[old][2][part])
         print(f"  pair {i}: old {t[old][0]:.2f} s wall, {t[old][1]:.2f} s CPU | new {t[new][0]:.2f} s, "
               f"{t[new][1]:.2f} s | new / old: wall x{wall[-1]:.3f}, CPU x{cpu[-1]:.3f}", flush=True)
     print(f"{scene_name}: wall {log_ratio_summary(wall)}; CPU {log_ratio_summary(cpu)}")
+    for part, ratios in part_wall.items():  # the same pairs, part by part (wall)
+        print(f"  {part}: wall {log_ratio_summary(ratios)}")
 
 
 def main(argv: list[str] | None = None) -> None:
