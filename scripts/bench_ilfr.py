@@ -4,7 +4,10 @@
 Everything is measured in one run, on one machine state (README, Method M13):
 
 1. raw Embree (embreex, both threads) closest-hit and occlusion rays/s on
-   random rays inside the scene;
+   random rays inside the scene, before and after each scene's pass 2: pass 2's
+   cost in raw closest hits per ray (against their mean, so a change of the
+   machine's speed during the run moves both) and the rate that cost gives at the
+   issue's reference of 0.2 us per closest hit per core (goal: 1.5 M rays/s);
 2. per scene (default: the Cornell box and ``boxes_room`` at 256x256,
    M_p = 4, N = 512): pass 1, radii, pass 2 and the heuristic pass (M_1 = 1,
    N_1 = 16, mask + pass 1 + radii + reconstruction) timed; pass 2 in
@@ -90,6 +93,21 @@ def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> dict:
     return out
 
 
+#: issue 9's reference cost of one raw Embree closest hit, wall ns per core, and its pass-2 goal, M rays/s on 2 cores
+REFERENCE_CLOSEST_NS, GOAL_M_RAYS = 200.0, 1.5
+
+
+def closest_hits_per_ray(pass2_ns: float, closest_ns: tuple[float, ...]) -> float:
+    """Pass 2's cost in raw closest hits: its wall ns per ray per core over the mean raw closest hit's (same units),
+    the raw rate measured around pass 2 (before and after), so a machine that changes speed meanwhile moves both."""
+    return pass2_ns / float(np.mean(closest_ns))
+
+
+def rate_at_reference(hits_per_ray: float, closest_ns: float = REFERENCE_CLOSEST_NS, cores: int = CORES) -> float:
+    """M rays/s on ``cores`` cores of a pass 2 that costs ``hits_per_ray`` raw closest hits of ``closest_ns`` each."""
+    return cores / (hits_per_ray * closest_ns * 1e-9) / 1e6
+
+
 #: the steps of :mod:`reuse_torch.integrators.pass2_kernel`, in order
 TRACE_STEPS = ("camera ray + primary hit", "shading at x", "NEE shadow ray", "scene ray", "BSDF-sampled light")
 
@@ -166,12 +184,16 @@ def scene_row(name: str, res: int, mp: int, n: int) -> dict:
         disks = Disks.build(samples, scene.epsilon)
     with Timer() as t3:
         rec = reconstruct(scene, tracer, disks, n, seed=1)
+    embree_after = embree_rates(tracer, scene)  # the raw rate on both sides of pass 2
     with Timer() as th:
         render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer)
     rays, M = rec.rays, int(counts.sum())
     parts = {k: (v[0] * 1e9 * CORES / rays, v[1] * 1e9 / rays) for k, v in getattr(rec, "timings", {}).items()}
     return {
         "scene": name, "res": res, "mp": mp, "n": n, "rays": rays, "embree_ns": embree, "parts_ns": parts,
+        "embree_after_ns": embree_after,
+        "closest_hits_per_ray": closest_hits_per_ray(t3.wall * 1e9 * CORES / rays, (
+            embree["closest hit"][0], embree_after["closest hit"][0])),
         "trace_steps_cpu_ns": trace_step_costs(scene, tracer, n),
         "pass2_ns": (t3.wall * 1e9 * CORES / rays, t3.cpu * 1e9 / rays),
         "pass2_s": t3.wall, "recon_Mrays_s_wall": rays / t3.wall / 1e6, "recon_Mrays_s_cpu": CORES * rays / t3.cpu / 1e6,
@@ -202,6 +224,11 @@ def print_rows(rows: list[dict]) -> None:
               f"({r['pass1_Msamples_s_cpu']:.2f} M samples/s by CPU), radii {r['radii_s']:.1f} s "
               f"({r['radii_Mdisks_s_cpu']:.2f} M disks/s by CPU); {r['disk_hits_per_ray']:.1f} disk hits/ray; "
               f"heuristic pass (M1=1, N1=16) {r['heuristic_s']:.1f} s wall, {r['heuristic_cpu_s']:.1f} s CPU")
+        before, after, hits = r["embree_ns"]["closest hit"][0], r["embree_after_ns"]["closest hit"][0], \
+            r["closest_hits_per_ray"]
+        print(f"  pass 2 = {hits:.2f} raw closest hits per ray (wall per core; a raw closest hit {before:.0f} ns before "
+              f"pass 2, {after:.0f} ns after); at the issue's reference of {REFERENCE_CLOSEST_NS:.0f} ns per closest "
+              f"hit per core: {rate_at_reference(hits):.2f} M rays/s (goal {GOAL_M_RAYS})")
         ab = r["walk_ab"]
         if not ab["native"]:
             print(f"  disk walk: the numba walk (the native one did not build here, or {native.ENV_SWITCH}=0)")
