@@ -11,8 +11,9 @@ embreex's ``run`` sets them (float32 origin and direction, tnear 0, tfar 1e37
 or the shadow distance, mask ~0, NULL arguments), so the hits are the same.
 
 RTCRayHit layout (Embree 4, ``rtcore_ray.h``; float32 / uint32 words, 16-byte aligned):
-ray ``org[0:3] tnear dir[4:7] time tfar mask id flags`` (words 0-11), hit
-``Ng[12:15] u v primID geomID instID...`` (words 12-19 and up).
+ray ``org[0:3] tnear dir[4:7] time tfar mask id flags`` (fields 0-11), hit
+``Ng[12:15] u v primID geomID instID...`` (fields 12-19 and up), one word each
+(``W_*`` name the fields read or set).
 
 Packets of :data:`PACKET` = 8 rays (``rtcIntersect8`` / ``rtcOccluded8``) serve
 rays traced together, as ILFR pass 2 traces 8 consecutive rays of a pixel
@@ -41,7 +42,7 @@ RAYHIT_WORDS = 24  # RTCRayHit: 20 words (80 bytes), with room
 PACKET = 8  # rays per packet
 PACKET_FIELDS = 24  # RTCRayHit8: 12 ray fields, 8-9 hit fields (instPrimID by build), with room
 PACKET_ALIGN = 32  # bytes (RTCRayHit8 and the valid mask)
-W_TFAR, W_MASK, W_ID, W_FLAGS, W_U, W_V, W_PRIM, W_GEOM, W_INST = 8, 9, 10, 11, 15, 16, 17, 18, 19  # field numbers
+W_TFAR, W_MASK, W_ID, W_FLAGS, W_U, W_V, W_PRIM, W_GEOM, W_INST = 8, 9, 10, 11, 15, 16, 17, 18, 19  # fields
 INVALID_ID = 0xFFFFFFFF
 TFAR_INFINITE = np.float32(1e37)  # embreex's tfar for closest-hit queries
 RTC_SCENE_FLAG_ROBUST = 1 << 2
@@ -153,30 +154,45 @@ def new_rayhit() -> tuple:
 
 
 @numba.njit(cache=True, inline="always")
-def _set_ray(f, w, ox, oy, oz, dx, dy, dz, tfar):
-    f[0], f[1], f[2], f[3] = np.float32(ox), np.float32(oy), np.float32(oz), np.float32(0.0)
-    f[4], f[5], f[6], f[7] = np.float32(dx), np.float32(dy), np.float32(dz), np.float32(0.0)
-    f[8] = tfar
-    w[9], w[10], w[11] = np.uint32(INVALID_ID), np.uint32(0), np.uint32(0)
+def _put_ray(f, w, K, i, ox, oy, oz, dx, dy, dz, tfar):
+    """Ray (o, d) with tfar (float32) into lane i of a buffer of K lanes (field j of lane i is word K j + i; K = 1:
+    one RTCRayHit), set up as embreex sets its rays, with the hit's ids cleared."""
+    f[i], f[K + i], f[2 * K + i], f[3 * K + i] = np.float32(ox), np.float32(oy), np.float32(oz), np.float32(0.0)
+    f[4 * K + i], f[5 * K + i], f[6 * K + i], f[7 * K + i] = np.float32(dx), np.float32(dy), np.float32(dz), np.float32(0.0)
+    f[W_TFAR * K + i] = tfar
+    w[W_MASK * K + i], w[W_ID * K + i], w[W_FLAGS * K + i] = np.uint32(INVALID_ID), np.uint32(0), np.uint32(0)
+    w[W_PRIM * K + i] = w[W_GEOM * K + i] = w[W_INST * K + i] = np.uint32(INVALID_ID)
+
+
+@numba.njit(cache=True, inline="always")
+def _hit_at(f, w, K, i):
+    """Lane i's closest hit in a buffer of K lanes, after Embree traced it: (prim [-1: miss], t, u, v)."""
+    t, u, v = np.float64(f[W_TFAR * K + i]), np.float64(f[W_U * K + i]), np.float64(f[W_V * K + i])
+    if w[W_PRIM * K + i] == np.uint32(INVALID_ID):
+        return -1, t, u, v
+    return np.int64(w[W_PRIM * K + i]), t, u, v
+
+
+@numba.njit(cache=True, inline="always")
+def _occluded_at(f, K, i) -> bool:
+    """Lane i's occlusion in a buffer of K lanes (Embree sets an occluded ray's tfar to -inf)."""
+    return f[W_TFAR * K + i] < 0.0
 
 
 @numba.njit(cache=True, inline="always")
 def intersect1(scene, f, w, addr, ox, oy, oz, dx, dy, dz):
     """Closest hit of one ray (float64 in, rounded to float32): (prim [-1: miss], t, u, v) as embreex reports them."""
-    _set_ray(f, w, ox, oy, oz, dx, dy, dz, TFAR_INFINITE)
-    w[17], w[18], w[19] = np.uint32(INVALID_ID), np.uint32(INVALID_ID), np.uint32(INVALID_ID)
+    _put_ray(f, w, 1, 0, ox, oy, oz, dx, dy, dz, TFAR_INFINITE)
     _intersect1(scene, addr, np.uint64(0))
-    if w[17] == np.uint32(INVALID_ID):
-        return -1, np.float64(f[8]), np.float64(f[15]), np.float64(f[16])
-    return np.int64(w[17]), np.float64(f[8]), np.float64(f[15]), np.float64(f[16])
+    return _hit_at(f, w, 1, 0)
 
 
 @numba.njit(cache=True, inline="always")
 def occluded1(scene, f, w, addr, ox, oy, oz, dx, dy, dz, tmax) -> bool:
     """Whether anything is hit along (o, d) for 0 < t < tmax (float32 as embreex rounds them)."""
-    _set_ray(f, w, ox, oy, oz, dx, dy, dz, np.float32(tmax))
+    _put_ray(f, w, 1, 0, ox, oy, oz, dx, dy, dz, np.float32(tmax))
     _occluded1(scene, addr, np.uint64(0))
-    return f[8] < 0.0
+    return _occluded_at(f, 1, 0)
 
 
 @numba.njit(cache=True)
@@ -195,12 +211,7 @@ def new_packet() -> tuple:
 @numba.njit(cache=True, inline="always")
 def set_lane(f, w, valid, i, ox, oy, oz, dx, dy, dz, tfar):
     """Ray (o, d) with tfar (float32) into lane i of a packet, set as :func:`intersect1` sets a single ray; marks it valid."""
-    K = PACKET
-    f[i], f[K + i], f[2 * K + i], f[3 * K + i] = np.float32(ox), np.float32(oy), np.float32(oz), np.float32(0.0)
-    f[4 * K + i], f[5 * K + i], f[6 * K + i], f[7 * K + i] = np.float32(dx), np.float32(dy), np.float32(dz), np.float32(0.0)
-    f[W_TFAR * K + i] = tfar
-    w[W_MASK * K + i], w[W_ID * K + i], w[W_FLAGS * K + i] = np.uint32(INVALID_ID), np.uint32(0), np.uint32(0)
-    w[W_PRIM * K + i] = w[W_GEOM * K + i] = w[W_INST * K + i] = np.uint32(INVALID_ID)
+    _put_ray(f, w, PACKET, i, ox, oy, oz, dx, dy, dz, tfar)
     valid[i] = -1
 
 
@@ -219,14 +230,10 @@ def occluded8(scene, addr, valid_addr):
 @numba.njit(cache=True, inline="always")
 def lane_hit(f, w, i):
     """Lane i's closest hit after :func:`intersect8`: (prim [-1: miss], t, u, v), as :func:`intersect1` returns it."""
-    K = PACKET
-    t, u, v = np.float64(f[W_TFAR * K + i]), np.float64(f[W_U * K + i]), np.float64(f[W_V * K + i])
-    if w[W_PRIM * K + i] == np.uint32(INVALID_ID):
-        return -1, t, u, v
-    return np.int64(w[W_PRIM * K + i]), t, u, v
+    return _hit_at(f, w, PACKET, i)
 
 
 @numba.njit(cache=True, inline="always")
 def lane_occluded(f, i) -> bool:
-    """Lane i's answer after :func:`occluded8` (Embree sets an occluded ray's tfar to -inf)."""
-    return f[W_TFAR * PACKET + i] < 0.0
+    """Lane i's answer after :func:`occluded8`, as :func:`occluded1` gives it."""
+    return _occluded_at(f, PACKET, i)

@@ -58,13 +58,14 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
     rays (of one pixel or a few) at a time, each step for the whole group: the
     group's camera rays are one Embree packet, its NEE shadow rays (from
     nearly one point x) a second and its reconstruction rays a third (README,
-    Method M13, "rays in packets"). A packet's hits are the single rays' bit
-    for bit, and each ray's arithmetic is the one-ray-at-a-time code's, in the
-    same order, so the images are the same bits.
+    Method M13, "rays in packets"). A packet's hits were the single rays' bit
+    for bit on every ray measured, and each ray's arithmetic is the
+    one-ray-at-a-time code's, in the same order, so the images are the same bits.
     """
     K = rtcore.PACKET
     cf, cw, c_addr, c_valid, c_valid_addr = rtcore.new_packet()  # the group's camera rays, then reconstruction rays
     sf, sw, s_addr, s_valid, s_valid_addr = rtcore.new_packet()  # the group's shadow rays
+    stream = np.empty(K, np.uint64)  # each ray's random stream (rng.stream_base), for its three steps that draw
     cam_d = np.empty((K, 3))  # camera ray directions (float64; the packet holds them rounded)
     x_n = np.empty((K, 6))  # the hit point x and its shading normal, towards the camera
     face = np.empty(K, np.int64)  # the primary hit's face (-1: none, or not shaded)
@@ -81,7 +82,7 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
                 light[r, c] = orig[r, c] = dirs[r, c] = rho[r, c] = 0.0
             cast[r] = False
             pixel = pixels[r // n]
-            base = rng.stream_base(np.uint64(key), pixel * n + r % n)
+            base = stream[i] = rng.stream_base(np.uint64(key), pixel * n + r % n)
             dx, dy, dz = ray_direction(pixel, rng.uniform_at(base, DIM_JITTER), rng.uniform_at(base, DIM_JITTER + 1),
                                        width, height, tan_half, aspect, right, up, fwd)
             cam_d[i, 0], cam_d[i, 1], cam_d[i, 2] = dx, dy, dz
@@ -104,7 +105,7 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
             w = emission_weight(dn, two_sided[f], pdf_area_face[f], t, CAMERA_RAY, MIS)
             for c in range(3):
                 light[r, c] = emission[f, c] * w
-            base = rng.stream_base(np.uint64(key), pixels[r // n] * n + r % n)
+            base = stream[i]
             e, k, ox, oy, oz, sx, sy, sz, slen = sample_light(
                 rng.uniform_at(base, DIM_NEE), rng.uniform_at(base, DIM_NEE + 1), rng.uniform_at(base, DIM_NEE + 2),
                 px, py, pz, nx, ny, nz, em_cdf, em_vertices, em_normal, em_two_sided, em_pdf_area, em_scale,
@@ -129,7 +130,7 @@ def _trace_rows(r0, r1, scene, pixels, n, key, cam_o, width, height, tan_half, a
             if not reflecting[f]:  # a black surface: no ray, c_{p,i} = 0
                 continue
             px, py, pz, nx, ny, nz = x_n[i, 0], x_n[i, 1], x_n[i, 2], x_n[i, 3], x_n[i, 4], x_n[i, 5]
-            base = rng.stream_base(np.uint64(key), pixels[r // n] * n + r % n)
+            base = stream[i]
             wx, wy, wz, cos_x[i] = cosine_direction(rng.uniform_at(base, DIM_DIRECTION),
                                                     rng.uniform_at(base, DIM_DIRECTION + 1), nx, ny, nz)
             fs = face_scale[f]
