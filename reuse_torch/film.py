@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 
@@ -66,11 +67,25 @@ def sum_samples(block: torch.Tensor) -> torch.Tensor:
 
     The order of additions is fixed per pixel, so the sums do not depend on how
     many pixels a chunk holds (a library reduction may change its order with the shape).
+    Each pixel's sums are 0.0 + x_0 + x_1 + ... in float64, computed in parallel over
+    pixels (:func:`_sum_sequential`): as a torch loop over s, they took about 20 ns per
+    ILFR reconstruction ray on one thread (README, Method M13, "serial steps").
     """
-    acc = torch.zeros(block.shape[0], block.shape[2], dtype=torch.float64)
-    for s in range(block.shape[1]):
-        acc += block[:, s]
-    return acc
+    values = block.detach().numpy()
+    out = np.empty((values.shape[0], values.shape[2]), np.float64)
+    _sum_sequential(values, out)
+    return torch.from_numpy(out)
+
+
+@numba.njit(parallel=True, cache=True)
+def _sum_sequential(values, out):
+    """out [P, C] = sum over s of values [P, S, C] (any real dtype), each pixel's from 0.0 in order of s, in float64."""
+    for p in numba.prange(values.shape[0]):
+        for c in range(values.shape[2]):
+            out[p, c] = 0.0
+        for s in range(values.shape[1]):
+            for c in range(values.shape[2]):
+                out[p, c] += np.float64(values[p, s, c])
 
 
 def pixel_sum(pixel: np.ndarray, values: np.ndarray, num_pixels: int) -> np.ndarray:
