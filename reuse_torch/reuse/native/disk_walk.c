@@ -262,10 +262,56 @@ static inline __attribute__((always_inline)) int64_t group8_hits(const Slots *d,
 }
 #define LEAF_GROUP 8
 #define GROUP_HITS group8_hits
+
+#define PYMIN8(a, b) _mm512_min_pd((b), (a))
+#define PYMAX8(a, b) _mm512_max_pd((b), (a))
+/* box4 on eight boxes: the lanes of the two groups of four at B (lo x, y, z, hi x, y, z, four lanes each) and
+ * B + 24, with box4's operations per lane; bit i of the mask is the first group's lane i, bit 4 + i the second's */
+static inline __attribute__((always_inline)) int box8(const double *B, const RayLanes *r) {
+#define LANES8(c) _mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(B + (c))), _mm256_loadu_pd(B + 24 + (c)), 1)
+    const __m512d vix = _mm512_broadcast_f64x4(r->vix), viy = _mm512_broadcast_f64x4(r->viy),
+                  viz = _mm512_broadcast_f64x4(r->viz), voix = _mm512_broadcast_f64x4(r->voix),
+                  voiy = _mm512_broadcast_f64x4(r->voiy), voiz = _mm512_broadcast_f64x4(r->voiz);
+    __m512d t0 = _mm512_sub_pd(_mm512_mul_pd(LANES8(0), vix), voix);
+    __m512d t1 = _mm512_sub_pd(_mm512_mul_pd(LANES8(12), vix), voix);
+    __m512d tn = PYMIN8(t0, t1), tf = PYMAX8(t0, t1);
+    t0 = _mm512_sub_pd(_mm512_mul_pd(LANES8(4), viy), voiy);
+    t1 = _mm512_sub_pd(_mm512_mul_pd(LANES8(16), viy), voiy);
+    tn = PYMAX8(tn, PYMIN8(t0, t1));
+    tf = PYMIN8(tf, PYMAX8(t0, t1));
+    t0 = _mm512_sub_pd(_mm512_mul_pd(LANES8(8), viz), voiz);
+    t1 = _mm512_sub_pd(_mm512_mul_pd(LANES8(20), viz), voiz);
+    tn = PYMAX8(tn, PYMIN8(t0, t1));
+    tf = PYMIN8(tf, PYMAX8(t0, t1));
+    tn = PYMAX8(PYMAX8(tn, _mm512_broadcast_f64x4(r->vtmin)), _mm512_setzero_pd()); /* max(tn, tmin, 0.0) */
+    tf = PYMIN8(tf, _mm512_broadcast_f64x4(r->vtmax));
+    return _mm512_cmp_pd_mask(tn, tf, _CMP_LE_OQ);
+#undef LANES8
+}
+
+/* the leaf list's boxes are tested eight at a time (two of its groups of four) */
+#define LIST_GROUP 8
 #else
 #define LEAF_GROUP 4
 #define GROUP_HITS group4_hits
+
+#define LIST_GROUP 4
 #endif
+
+/* the mask of the list's leaves g .. g + LIST_GROUP - 1 (of n_list; g a multiple of LIST_GROUP) that the ray's
+ * segment meets; with groups of eight, a last group of four or fewer takes box4, so no box is read past the list's
+ * last group of four (the list's groups of four are laid out as a wide node's lanes) */
+static inline __attribute__((always_inline)) int list_group_mask(const double *list_box, int64_t g, int64_t n_list,
+                                                                  const RayLanes *r) {
+    const double *B = list_box + 24 * (g / 4);
+#if LIST_GROUP == 8
+    int m = n_list - g > 4 ? box8(B, r) : box4(B, r);
+#else
+    int m = box4(B, r);
+#endif
+    if (n_list - g < LIST_GROUP) m &= (1 << (n_list - g)) - 1;
+    return m;
+}
 
 /* the disk test on slots s0 .. s1 - 1 (one leaf's, or adjacent leaves'), a group at a time (four slots, or eight
  * with AVX-512) */
@@ -393,9 +439,8 @@ static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tr
     const Hits o = hits_of(io);
     const RayLanes r = ray_lanes(ray);
     int64_t n = 0, lo = 0, hi = 0; /* slots lo .. hi - 1: the leaves met and not yet tested */
-    for (int64_t g = 0; g < n_list; g += 4) {
-        int m = box4(list_box + 24 * (g / 4), &r); /* group g / 4 of the list: lanes as a node's */
-        if (n_list - g < 4) m &= (1 << (n_list - g)) - 1;
+    for (int64_t g = 0; g < n_list; g += LIST_GROUP) {
+        int m = list_group_mask(list_box, g, n_list, &r);
         while (m) {
             const int64_t b = list_leaf[g + __builtin_ctz(m)];
             m &= m - 1;
