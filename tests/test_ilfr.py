@@ -317,9 +317,11 @@ def test_the_trace_kernel_is_the_same_for_any_thread_count(cornell16):
             assert np.array_equal(getattr(other, name), getattr(blocks[0], name)), name
 
 
-def test_a_reused_workspace_changes_no_value(cornell16):
+@pytest.mark.parametrize("poison_f, poison_i", [(np.nan, -7), (1.0, 0)])
+def test_a_reused_workspace_changes_no_value(cornell16, poison_f, poison_i):
     """reconstruct writes every block into one workspace's buffers (README, Method M13, "block buffers"): blocks
-    traced and folded in buffers full of another block's values, or of NaN, and a last block that fills only part of
+    traced and folded in buffers full of another block's values, of NaN, or of entries that would count (disk 0,
+    weight 1, as the fold's fixed runs of entries copy past a ray's own), and a last block that fills only part of
     them, must give what fresh buffers give."""
     from reuse_torch import rng
     from reuse_torch.integrators import ilfr_pass2
@@ -344,7 +346,7 @@ def test_a_reused_workspace_changes_no_value(cornell16):
     workspace = ilfr_pass2._Workspace(P // 2 * n)
     for part in ("trace", "query"):  # poison every buffer
         for a in workspace.rows(P // 2 * n, part):
-            a[...] = np.nan if a.dtype.kind == "f" else -7
+            a[...] = poison_f if a.dtype.kind == "f" else poison_i
     block = ilfr_pass2._trace_block(scene, tracer, np.arange(4), n, key, ilfr_pass2._Clock(), workspace=workspace)
     assert np.shares_memory(block.orig, workspace.rows(4 * n, "trace")[1])  # the workspace is really written into
     reused = [block_terms(0, P // 2, workspace), block_terms(P // 2, P - 7, workspace)]

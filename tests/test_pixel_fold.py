@@ -67,9 +67,10 @@ def test_numpy_camera_rays_equal_the_torch_ones(cornell_small):
     assert np.array_equal(o, o_t.numpy()) and np.abs(d - d_t.numpy()).max() < 1e-15
 
 
-@pytest.mark.parametrize("num_disks", [1, 2, 2047, 2048, 2049, 1 << 22, (1 << 22) + 1, 1 << 33])
+@pytest.mark.parametrize("num_disks", [1, 2, 2047, 2048, 2049, 4097, 254_000, 1 << 22, (1 << 22) + 1, 1 << 33])
 def test_sort_disks_equals_numpy_sort(num_disks):
-    """The fold's radix sort (one to four passes of 11 bits) against np.sort, above and below its numpy fallback."""
+    """The fold's radix sort (one to four passes of equal digits, up to 11 bits) against np.sort, above and below its
+    numpy fallback."""
     from reuse_torch.reuse.pixel_terms import RADIX_MIN, sort_disks
 
     rs = np.random.default_rng(num_disks % 1000)

@@ -125,10 +125,22 @@ def _gather_entries(j, n, E, has_disks, cast, ent_n, ent_disk, ent_w, bvh, orig,
             if n_e < 0:
                 return -1  # unsupported now, supported in query_rays: likewise
             continue
+        if k <= GATHER_RUN <= E and n_e + GATHER_RUN <= disk.shape[0]:
+            # a fixed run of entries, those past k included (the next ray's overwrite them, or they lie past the
+            # pixel's n_e): a loop of one length, with no exit that depends on k (README, Method M13, "the fold
+            # without branches")
+            for e in range(GATHER_RUN):
+                disk[n_e + e], ray[n_e + e], w[n_e + e] = ent_disk[r, e], r, ent_w[r, e]
+            n_e += k
+            continue
         for e in range(k):
             disk[n_e], ray[n_e], w[n_e] = ent_disk[r, e], r, ent_w[r, e]
             n_e += 1
     return n_e
+
+
+#: entries :func:`_gather_entries` copies for every ray with at most that many (99 % of them at 256x256, M_p = 4)
+GATHER_RUN = 16
 
 
 #: entries a ray keeps between the query and the fold; a ray with more is queried again by the fold. At

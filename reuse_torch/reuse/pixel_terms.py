@@ -55,7 +55,9 @@ def sort_disks(keys, n, out, num_disks):
     """``out[:n]`` = the n distinct disk indices keys[:n] (each in [0, num_disks)) in ascending order; keys is scratch.
 
     A least-significant-digit radix sort, ceil(log2(M) / RADIX_BITS) passes
-    (two below 4 M disks): at N = 512 a pixel has ~4 200 distinct disks,
+    (two below 4 M disks) on digits of equal width (at most RADIX_BITS; fewer
+    counters to clear and sum than one full digit and a short one: x0.97-0.98
+    of the fold, README M13): at N = 512 a pixel has ~4 200 distinct disks,
     which it sorts about 10x faster than a comparison sort. Distinct keys
     have one sorted order, so the algorithm never changes an answer.
     """
@@ -66,14 +68,15 @@ def sort_disks(keys, n, out, num_disks):
     while (1 << n_bits) < num_disks:
         n_bits += 1
     passes = (n_bits + RADIX_BITS - 1) // RADIX_BITS
-    mask = (1 << RADIX_BITS) - 1
+    digit = (n_bits + passes - 1) // passes  # the passes' digits as even as can be: 9 + 9 bits, not 11 + 7
+    mask = (1 << digit) - 1
     count = np.empty(mask + 2, np.int64)
     src, dst = keys, out
     if passes % 2 == 0:  # the last pass must write into out
         out[:n] = keys[:n]
         src, dst = out, keys
     for q in range(passes):
-        shift = q * RADIX_BITS
+        shift = q * digit
         count[:] = 0
         for i in range(n):
             count[((src[i] >> shift) & mask) + 1] += 1
@@ -118,26 +121,27 @@ def fold_entries(j, n_e, disk, ray, w, rho, psi, s2, ns, scratch, indirect, heur
     for e in range(n_e):
         if e + FOLD_AHEAD < n_e:
             prefetch(at_slot + disk[e + FOLD_AHEAD] * slot_of.strides[0])
+        # Without a branch on whether disk k is new to the pixel: a new disk takes the next slot, and its sums
+        # start from 0.0 (0.0 + x is x, as 0.0 += x was). Which entries meet a new disk is what the branch predictor
+        # could not know (README, Method M13, "the fold without branches").
         k = disk[e]
         s = slot_of[k]
-        if s < 0:
-            s = n_d
-            slot_of[k] = s
-            distinct[s] = k
-            n_d += 1
-            for q in range(7):
-                acc[s, q] = 0.0
-        r = ray[e]
-        w0, w1, w2 = rho[r, 0] * w[e], rho[r, 1] * w[e], rho[r, 2] * w[e]
-        acc[s, 0] += w0
-        acc[s, 1] += w1
-        acc[s, 2] += w2
-        if with_var:  # B's colour sums feed only V_p and C_p (x0.94 of the fold without them, README M13)
-            acc[s, 3] += w0 * w0
-            acc[s, 4] += w1 * w1
-            acc[s, 5] += w2 * w2
+        fresh = s < 0
+        s = n_d if fresh else s
+        slot_of[k] = s
+        distinct[n_d] = k  # kept only where fresh: otherwise the next new disk overwrites it
+        n_d += fresh
+        r, w_e = ray[e], w[e]
+        w0, w1, w2 = rho[r, 0] * w_e, rho[r, 1] * w_e, rho[r, 2] * w_e
         y = luminance3(w0, w1, w2)
-        acc[s, 6] += y * y
+        acc[s, 0] = (0.0 if fresh else acc[s, 0]) + w0
+        acc[s, 1] = (0.0 if fresh else acc[s, 1]) + w1
+        acc[s, 2] = (0.0 if fresh else acc[s, 2]) + w2
+        if with_var:  # B's colour sums feed only V_p and C_p (x0.94 of the fold without them, README M13)
+            acc[s, 3] = (0.0 if fresh else acc[s, 3]) + w0 * w0
+            acc[s, 4] = (0.0 if fresh else acc[s, 4]) + w1 * w1
+            acc[s, 5] = (0.0 if fresh else acc[s, 5]) + w2 * w2
+        acc[s, 6] = (0.0 if fresh else acc[s, 6]) + y * y
     sort_disks(distinct, n_d, scratch.sorted_, slot_of.shape[0])
     keys = scratch.sorted_
     acc0 = acc1 = acc2 = 0.0
