@@ -33,9 +33,11 @@ bench: $(STAMP)
 clean: clean-cache
 	rm -rf $(VENV) build *.egg-info
 
-# numba keys a cached kernel by its own file only: after changing a function that kernels in other files call,
-# drop the caches (and the compiled native kernels) so that nothing stale runs
+# the compiled kernels: numba's (numba-<source digest> in the cache directory, and any left beside the sources
+# by an earlier version or a NUMBA_CACHE_DIR of one's own) and the native ones. Since numba's cache is keyed by the
+# package's whole source (README, Method M13), no edit needs this; it frees the disk
 clean-cache:
 	find reuse_torch tests scripts -name '*.nbi' -delete -o -name '*.nbc' -delete
 	for d in "$${REUSE_TORCH_CACHE:-$${XDG_CACHE_HOME:-$$HOME/.cache}/reuse_torch}" "$${TMPDIR:-/tmp}/reuse_torch-$$(id -u)"; do \
-	    [ -d "$$d" ] && find "$$d" -maxdepth 1 -name '*-????????????????.so' -delete || true; done
+	    [ -d "$$d" ] && find "$$d" -maxdepth 1 -name '*-????????????????.so' -delete || true; \
+	    [ -d "$$d" ] && find "$$d" -mindepth 1 -maxdepth 1 -type d -name 'numba-*' -exec rm -rf {} + || true; done

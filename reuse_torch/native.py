@@ -42,6 +42,8 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
+from .kernel_cache import cache_dir, private_cache_dir
+
 #: where the C sources live
 SOURCE_DIR = Path(__file__).parent / "reuse" / "native"
 #: IEEE double arithmetic exactly as written: no fused multiply-add (-ffp-contract=off), no -ffast-math,
@@ -58,31 +60,12 @@ def native_enabled() -> bool:
     return os.environ.get(ENV_SWITCH, "1").strip().lower() not in ("0", "off", "false", "no")
 
 
-def cache_dir() -> Path:
-    """The directory compiled kernels are kept in."""
-    if os.environ.get("REUSE_TORCH_CACHE"):
-        return Path(os.environ["REUSE_TORCH_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "reuse_torch"
-
-
 def compiler() -> list[str] | None:
     """The C compiler command: ``$CC`` (split like a shell word list), else the first of cc, gcc, clang on the PATH."""
     if os.environ.get("CC", "").strip():
         return shlex.split(os.environ["CC"])
     found = next((c for c in ("cc", "gcc", "clang") if shutil.which(c)), None)
     return [found] if found else None
-
-
-def _private_dir(path: Path) -> bool:
-    """Create ``path`` (mode 0700) if needed; True if it is a directory of this user's that no one else can write."""
-    try:
-        path.mkdir(mode=0o700, parents=True, exist_ok=True)
-        st = path.stat()
-    except OSError:
-        return False
-    mine = not hasattr(os, "getuid") or st.st_uid == os.getuid()
-    return mine and not st.st_mode & 0o022 and os.access(path, os.W_OK)
 
 
 @functools.lru_cache(maxsize=None)
@@ -103,12 +86,9 @@ def _build_key(cc: tuple[str, ...]) -> str:
 def _compile(source: Path, cc: list[str]) -> Path:
     """The shared library of ``source`` in the cache, compiled if it is not there yet (atomic)."""
     digest = hashlib.sha256(source.read_bytes() + _build_key(tuple(cc)).encode()).hexdigest()[:16]
-    out_dir = cache_dir()
-    if not _private_dir(out_dir):
-        # e.g. a read-only home: a directory of our own in the temporary directory (never one another user made)
-        out_dir = Path(tempfile.gettempdir()) / f"reuse_torch-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
-        if not _private_dir(out_dir):
-            raise RuntimeError(f"no private cache directory to build in ({cache_dir()}, {out_dir})")
+    out_dir = private_cache_dir()  # e.g. under a read-only home, a directory of our own in the temporary directory
+    if out_dir is None:
+        raise RuntimeError(f"no private cache directory to build in ({cache_dir()}, nor one in the temporary directory)")
     out = out_dir / f"{source.stem}-{digest}.so"
     if out.exists():
         return out

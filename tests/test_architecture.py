@@ -10,7 +10,7 @@ PKG = Path(__file__).resolve().parent.parent / "reuse_torch"
 #: layers, lowest first: a module may import only from its own layer or below
 LAYERS = [
     {"errors", "params", "registry", "progress", "rng", "provenance", "plugins", "resources", "color", "numba_math",
-     "native", "work_queue"},
+     "native", "work_queue", "kernel_cache"},
     {"camera", "sampling", "shading", "film", "metrics", "stats", "io", "yamlio"},
     {"scene"},
     {"tracer", "rtcore"},
