@@ -278,6 +278,32 @@ def test_the_trace_kernels_bands_are_depth_band_of_its_rays_scene_hits(cornell16
         assert np.array_equal(getattr(part, name), getattr(block, name)[rows]), name
 
 
+def test_the_coherent_orders_box_changes_no_value(cornell16):
+    """The coherent order only paces the disk query: a block folded in the order of the disk centres' box
+    (reconstruct's), of the block's own rays, or of a flat box (the rays' own order) must give the same terms."""
+    from reuse_torch import rng
+    from reuse_torch.integrators import ilfr_pass2
+
+    scene, tracer = cornell16
+    n, P = 8, scene.camera.num_pixels
+    samples = ilfr.sample_indirect(scene, tracer, np.full(P, 2), 3)
+    disks = Disks.build(samples, scene.epsilon)
+    block = ilfr_pass2._trace_block(scene, tracer, np.arange(P), n, rng.stream_key(2, rng.PASS_RECONSTRUCT),
+                                    ilfr_pass2._Clock())
+    rows = ilfr_pass2._FallbackRows(samples).rows(0, P)
+    box = ilfr_pass2.coherent_box(disks)
+    assert box is not None and (box[1] > box[0]).all()
+    results = [ilfr_pass2._fold_block(disks, block, n, scene.epsilon, samples.psi, None, rows, False, order_box=b)
+               for b in (box, None, (np.zeros(3), np.zeros(3)))]
+    for terms, n_support, unsup, hits, _ in results[1:]:
+        want = results[0]
+        assert np.array_equal(terms.indirect, want[0].indirect) and np.array_equal(terms.heuristic, want[0].heuristic)
+        assert np.array_equal(n_support, want[1]) and np.array_equal(unsup, want[2]) and hits == want[3]
+    assert results[0][3] > 0
+    empty = ilfr.sample_indirect(scene, tracer, np.zeros(P, np.int64), 0)
+    assert ilfr_pass2.coherent_box(Disks.build(empty, scene.epsilon)) is None
+
+
 @pytest.mark.parametrize("steps", [1, 2, 3, 4, 5])
 def test_a_rays_trace_does_not_depend_on_the_rays_beside_it_in_its_packet(cornell16, steps):
     """The trace kernel traces 8 consecutive rays as one Embree packet (README, Method M13, "rays in packets"):

@@ -105,6 +105,47 @@ def test_coherent_order_is_a_stable_permutation_of_the_cast_rays_by_cell():
     assert np.array_equal(order, expected)
 
 
+def _morton_codes(pts: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
+    """Morton codes of pts [m, 3] among 2^bits cells per axis of the box lo, hi, clamped to it (0 on a flat axis)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cell = np.where(hi > lo, (pts - lo) / (hi - lo) * 2**bits, 0.0)
+    cell = np.clip(cell.astype(np.int64), 0, 2**bits - 1)
+    return sum(((cell[:, a] >> b) & 1) << (3 * b + a) for a in range(3) for b in range(bits))
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3, 64])
+def test_box_order_is_the_stable_morton_order_of_the_rays_in_its_box(threads):
+    """Pass 2's coherent order (box_order, README, Method M13, "the coherent order on both cores"): every cast ray
+    once, by the Morton cell of its point in the given box (clamped to it), rays of one cell in ray order, whatever
+    the number of threads; its scratch holds each ray's code (-1: not cast). In the points' own box it is
+    coherent_order's order; with a flat box, the rays' own order."""
+    from reuse_torch.reuse.pixel_fold import box_order, coherent_order
+
+    rs = np.random.default_rng(5)
+    R, bits = 5000, 3
+    orig, dirs = rs.uniform(-1, 1, (R, 3)), rs.normal(size=(R, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    band = np.stack([np.full(R, 0.1), rs.uniform(0.2, 2.0, R)], 1)
+    band[::9, 1] = np.inf  # an open band: the ray's point is x + t_min w
+    cast = rs.uniform(size=R) < 0.8
+    t = np.where(np.isfinite(band[:, 1]), band.mean(1), band[:, 0])
+    pts = orig + t[:, None] * dirs
+    lo, hi = np.array([-0.5, -0.6, -0.4]), np.array([0.5, 0.3, 0.6])  # inside the points' box: codes clamp
+    assert ((pts < lo) | (pts > hi)).any(1)[cast].sum() > R // 10
+    code = np.full(R, 99, np.int32)
+    order = box_order(orig, dirs, band, cast, lo, hi, bits, code, threads)
+    want = _morton_codes(pts, lo, hi, bits)
+    assert np.array_equal(code[cast], want[cast]) and (code[~cast] == -1).all()
+    assert np.array_equal(order, np.flatnonzero(cast)[np.argsort(want[cast], kind="stable")])
+    own = pts[cast].min(0), pts[cast].max(0)
+    assert np.array_equal(box_order(orig, dirs, band, cast, *own, bits, code, threads),
+                          coherent_order(orig, dirs, band, cast, bits))
+    flat = np.zeros(3), np.zeros(3)
+    assert np.array_equal(box_order(orig, dirs, band, cast, *flat, bits, code, threads), np.flatnonzero(cast))
+    none = np.zeros(R, bool)
+    assert len(box_order(orig, dirs, band, none, lo, hi, bits, code, threads)) == 0 and (code == -1).all()
+
+
 def test_a_second_query_that_answers_otherwise_is_reported_not_written_past(cornell_small, monkeypatch):
     """The fold sizes a pixel's buffers from the rows query_rays wrote; a ray whose row claims more entries than it
     holds is queried again. Doctor one row so that the second query cannot answer as the row says (the ray meets

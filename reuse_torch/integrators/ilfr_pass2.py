@@ -259,9 +259,10 @@ def _trace_block(scene: Scene, tracer: Tracer, pixels: np.ndarray, n: int, key: 
 
 
 def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallback, keep_matrices: bool,
-                workspace: _Workspace | None = None):
+                workspace: _Workspace | None = None, order_box: tuple | None = None):
     """Step 4: (terms, n_support [B], unsupported rays per pixel [B], disk hits, matrices or None) of one block
-    (the query's rows in ``workspace``, default new ones)."""
+    (the query's rows in ``workspace``, default new ones; ``order_box``: the box of the query's coherent order,
+    :func:`coherent_box`, default the block's own, which costs a serial pass; it changes the speed only)."""
     M = disks.samples.num_samples
     B = len(block.cast) // n
     if keep_matrices:
@@ -279,8 +280,18 @@ def _fold_block(disks: Disks, block: _Block, n: int, eps: float, psi, s2, fallba
                 fb_ptr, fb_idx, np.ascontiguousarray(fb_rho), fb_count.astype(np.float64),
                 terms.indirect, terms.heuristic, terms.V, terms.C, n_support, n_unsup, n_hits,
                 *(_Workspace(len(block.cast)) if workspace is None else workspace).rows(len(block.cast), "query"),
-                numba.get_num_threads())
+                numba.get_num_threads(), order_box)
     return terms, n_support, n_unsup, int(n_hits.sum()), None
+
+
+def coherent_box(disks: Disks) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi [3]): the box of pass 2's coherent order, the disk centres' (None without disks).
+
+    Queried rays meet the disks inside it, up to a radius, so the order's cells cover where the query's work is;
+    a point outside falls into a cell at the box's edge.
+    """
+    c = disks.samples.centre
+    return (np.asarray(c.min(0), np.float64), np.asarray(c.max(0), np.float64)) if len(c) else None
 
 
 def reconstruct(
@@ -324,11 +335,12 @@ def reconstruct(
     fallback_rows = _FallbackRows(disks.samples)
     step = max(1, rays_per_chunk // max(n, 1))
     workspace = _Workspace(min(step, P) * n)
+    box = coherent_box(disks)
     for p0 in range(0, P, step):
         p1 = min(P, p0 + step)
         block = _trace_block(scene, tracer, np.arange(p0, p1), n, key, clock, query, workspace=workspace)
         t_b, ns_b, unsup_b, hits_b, mats = _fold_block(disks, block, n, scene.epsilon, psi, psi_var,
-                                                       fallback_rows.rows(p0, p1), keep_matrices, workspace)
+                                                       fallback_rows.rows(p0, p1), keep_matrices, workspace, box)
         clock.tick("disk query + fold")
         direct[p0:p1] = sum_samples(torch.from_numpy(block.light.reshape(p1 - p0, n, 3))).numpy() / n
         terms.assign(slice(p0, p1), t_b)

@@ -23,35 +23,56 @@ def _spread3(v):
     return (v | (v << 2)) & 0x9249249
 
 
+@njit(cache=True, inline="always")
+def cell_code(x, y, z, lo, hi, bits):
+    """The Morton code of point (x, y, z) among 2^bits cells per axis of the box lo, hi [3] (clamped to it).
+
+    A flat axis (hi = lo) puts every point in cell 0 along it.
+    """
+    cells = 1 << bits
+    code = 0
+    for a in range(3):
+        p = x if a == 0 else (y if a == 1 else z)
+        ext = hi[a] - lo[a]
+        c = int((p - lo[a]) / ext * cells) if ext > 0.0 else 0
+        code |= _spread3(min(max(c, 0), cells - 1)) << a
+    return code
+
+
+@njit(cache=True)
+def code_order(code, bits):
+    """Indices of the entries of code [m] (int, < 2^(3 bits)) that are >= 0, in order of code; stable.
+
+    A counting sort with 2^(3 bits) counters (so bits <= 7); a negative code
+    leaves its entry out.
+    """
+    start = np.zeros((1 << (3 * bits)) + 1, np.int64)
+    kept = 0
+    for i in range(code.shape[0]):
+        if code[i] >= 0:
+            start[code[i] + 1] += 1
+            kept += 1
+    for c in range(1 << (3 * bits)):
+        start[c + 1] += start[c]
+    out = np.empty(kept, np.int64)
+    for i in range(code.shape[0]):
+        c = code[i]
+        if c >= 0:
+            out[start[c]] = i
+            start[c] += 1
+    return out
+
+
 @njit(cache=True)
 def morton_order(pts, bits):
-    """Indices [m] of pts [m, 3] in the Morton order of 2^bits cells per axis of their bounding box.
-
-    Stable: points of one cell keep their order (a counting sort on the
-    interleaved cell index, 2^(3 bits) counters, so bits <= 7).
-    """
+    """Indices [m] of pts [m, 3] in the Morton order of 2^bits cells per axis of their bounding box (stable)."""
     m = pts.shape[0]
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     for i in range(m):
         for a in range(3):
             lo[a], hi[a] = min(lo[a], pts[i, a]), max(hi[a], pts[i, a])
-    cells = 1 << bits
-    key = np.zeros(m, np.int64)
+    code = np.empty(m, np.int64)
     for i in range(m):
-        code = 0
-        for a in range(3):
-            ext = hi[a] - lo[a]
-            c = int((pts[i, a] - lo[a]) / ext * cells) if ext > 0.0 else 0
-            code |= _spread3(min(max(c, 0), cells - 1)) << a
-        key[i] = code
-    start = np.zeros(cells ** 3 + 1, np.int64)
-    for i in range(m):
-        start[key[i] + 1] += 1
-    for c in range(cells ** 3):
-        start[c + 1] += start[c]
-    out = np.empty(m, np.int64)
-    for i in range(m):
-        out[start[key[i]]] = i
-        start[key[i]] += 1
-    return out
+        code[i] = cell_code(pts[i, 0], pts[i, 1], pts[i, 2], lo, hi, bits)
+    return code_order(code, bits)

@@ -4,9 +4,9 @@ README, Method M6 (pass 2, query steps 1-6, and M6.4's "coherent order")
 and Methods M2-M4 (the per-pixel terms). For a block of pixels with N
 reconstruction rays each:
 
-1. :func:`query_rays`, parallel over rays taken in :func:`coherent_order`
-   (the Morton order of where they meet the disks, so rays that read the
-   same BVH nodes and disks run one after another): the exact disk query of
+1. :func:`query_rays`, parallel over rays taken in coherent order
+   (:func:`box_order`, :func:`coherent_order`: the Morton order of where they meet the disks, so rays that read
+   the same BVH nodes and disks run one after another): the exact disk query of
    each ray (the very functions of :mod:`reuse_torch.reuse.disk_query`:
    steps 1-5 in the native kernel where it builds, called directly
    (:func:`~.disk_query.native_query`), step 1 by a scan of the leaf list
@@ -40,7 +40,7 @@ from ..work_queue import new_counter, take
 from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, has_native_query,
                          leaf_list, native_query, query_buffer, query_ray)
 from .buffers import pow2_at_least
-from .morton import morton_order
+from .morton import cell_code, morton_order
 from .pixel_terms import fallback_terms, fold_entries, fold_scratch
 from .surface_select import _F, NUM_COUNTERS
 from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
@@ -152,12 +152,19 @@ RAY_ENTRIES = 24
 ORDER_BITS = 5
 
 
+@njit(cache=True, inline="always")
+def order_point(ox, oy, oz, wx, wy, wz, t0, t1):
+    """Where a ray meets the disks, for the coherent order: x + t_mid w, t_mid the middle of its band (t0, t1), or
+    t0 when the band is open."""
+    t = t0 if not np.isfinite(t1) else 0.5 * (t0 + t1)
+    return ox + t * wx, oy + t * wy, oz + t * wz
+
+
 @njit(cache=True)
 def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     """The cast rays (indices into [R]) in the Morton order of where they meet the disks (README, Method M6.4).
 
-    A ray's point is the middle of its depth band (its origin when the band
-    is open): x + t_mid w, ordered by :func:`~.morton.morton_order` over
+    A ray's point is :func:`order_point`, ordered by :func:`~.morton.morton_order` over
     2^bits cells per axis of the points' bounding box. Rays that meet the
     same part of the scene then run one after the other and share the BVH
     nodes and disks in cache; the order changes only the speed, never an answer.
@@ -169,12 +176,50 @@ def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     for r in range(R):
         if not cast[r]:
             continue
-        t = band[r, 0] if not np.isfinite(band[r, 1]) else 0.5 * (band[r, 0] + band[r, 1])
-        for a in range(3):
-            pts[m, a] = orig[r, a] + t * dirs[r, a]
+        pts[m, 0], pts[m, 1], pts[m, 2] = order_point(orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
+                                                      dirs[r, 2], band[r, 0], band[r, 1])
         idx[m] = r
         m += 1
     return idx[:m][morton_order(pts[:m], bits)]
+
+
+@njit(cache=True, parallel=True)
+def box_order(orig, dirs, band, cast, lo, hi, bits, code, threads=1):
+    """The cast rays (indices into [R]) in the Morton order of their :func:`order_point` in the box lo, hi [3].
+
+    The order :func:`coherent_order` gives in its points' own box, here in a box fixed in advance, so that no pass
+    over the rays finds the box and both cores take part: each of ``threads`` runs of rays writes its rays' codes
+    (code [R] int32, scratch: :func:`~.morton.cell_code`, -1 where not cast) and counts them per cell; then each
+    run places its rays, a cell's rays run by run. That is the stable order by code
+    (:func:`~.morton.code_order`) for any number of threads.
+    """
+    R = orig.shape[0]
+    cells = 1 << (3 * bits)
+    run = (R + threads - 1) // threads
+    count = np.zeros((threads, cells), np.int64)  # a row per run: no two threads count into one cache line
+    for t in prange(threads):
+        for r in range(t * run, min(R, (t + 1) * run)):
+            c = -1
+            if cast[r]:
+                qx, qy, qz = order_point(orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2],
+                                         band[r, 0], band[r, 1])
+                c = cell_code(qx, qy, qz, lo, hi, bits)
+                count[t, c] += 1
+            code[r] = c
+    total = 0  # count becomes the first position of each (cell, run): cells in order, a cell's runs in order
+    for c in range(cells):
+        for t in range(threads):
+            k = count[t, c]
+            count[t, c] = total
+            total += k
+    out = np.empty(total, np.int64)
+    for t in prange(threads):
+        for r in range(t * run, min(R, (t + 1) * run)):
+            c = code[r]
+            if c >= 0:
+                out[count[t, c]] = r
+                count[t, c] += 1
+    return out
 
 
 #: batches per work item of :func:`query_rays` (only an item's first batch finds its rows not fetched ahead)
@@ -355,7 +400,7 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
 
 def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
                 indirect, heuristic, V, C, n_support, n_unsupported, n_hits, ent_disk, ent_w, ent_n, ray_hits,
-                threads=1):
+                threads=1, order_box=None):
     """Query and fold the rays of B pixels (ray i of block pixel j is row j * n + i) into their terms.
 
     orig, dirs [B n, 3] float64: reconstruction rays (offset origins, unit
@@ -369,15 +414,22 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
     Scratch (overwritten): ent_disk [B n, E] int32, ent_w [B n, E], ent_n, ray_hits [B n] int64, the rows
     :func:`query_rays` hands to :func:`fold_pixels` (E = :data:`RAY_ENTRIES`; the caller keeps them from block to
     block). threads: parallel work items (the numba thread count); the result does not depend on it.
+    order_box: (lo, hi [3]) of the coherent order (:func:`box_order`, on both cores; pass 2 gives the disk centres'
+    box), default the cast rays' own box (:func:`coherent_order`, serial). The order changes only the speed.
 
-    Two parallel passes: the query of every cast ray in :func:`coherent_order`
+    Two parallel passes: the query of every cast ray in coherent order
     (:func:`query_rays`), then the fold pixel by pixel (:func:`fold_pixels`).
     """
     ent_n[:] = 0
+    if has_disks:
+        if order_box is None:
+            order = coherent_order(orig, dirs, band, cast, ORDER_BITS)
+        else:
+            code = ray_hits.view(np.int32)[: len(cast)]  # scratch: ray_hits is cleared after the order is taken
+            order = box_order(orig, dirs, band, cast, order_box[0], order_box[1], ORDER_BITS, code, threads)
     ray_hits[:] = 0
     if has_disks:
-        query_rays(bvh, orig, dirs, band, coherent_order(orig, dirs, band, cast, ORDER_BITS), ent_disk, ent_w, ent_n, ray_hits,
-                   threads)
+        query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads)
     fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w, ent_n, ray_hits, psi, s2,
                 fb_ptr, fb_idx, fb_rho, fb_count, indirect, heuristic, V, C, n_support, n_unsupported, n_hits, threads)
     if n_support.shape[0] and n_support.min() < 0:
