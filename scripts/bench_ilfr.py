@@ -4,9 +4,12 @@
 Everything is measured in one run, on one machine state (README, Method M13):
 
 1. raw Embree (embreex, both threads) closest-hit and occlusion rays/s on
-   random rays inside the scene, before and after each scene's pass 2: pass 2's
-   cost in raw closest hits per ray (against their mean, so a change of the
-   machine's speed during the run moves both) and the rate that cost gives at the
+   random rays inside the scene, before and after each scene's pass 2, and a
+   burst of raw closest hits after every block of pass 2 (:class:`EmbreeBetweenBlocks`,
+   its time taken out of pass 2's): pass 2's cost in raw closest hits per ray
+   against the bursts' mean (the reference measured side by side with pass 2, so a
+   change of the machine's speed during the run moves both; before and after
+   alone it drifted by up to 17 % within one run) and the rate that cost gives at the
    issue's reference of 0.2 us per closest hit per core (goal: 1.5 M rays/s);
 2. per scene (default: the Cornell box and ``boxes_room`` at 256x256,
    M_p = 4, N = 512): pass 1, radii, pass 2 and the heuristic pass (M_1 = 1,
@@ -91,6 +94,34 @@ def embree_rates(tracer: Tracer, scene, rays: int = 1 << 21) -> dict:
             tracer._map(fn, rays)
         out[name] = (t.wall * 1e9 * CORES / rays, t.cpu * 1e9 / rays)
     return out
+
+
+class EmbreeBetweenBlocks:
+    """A ``progress`` for :func:`reconstruct` that times a burst of ``rays`` raw closest hits after every block.
+
+    Pass 2 reports each finished block to its progress; here that runs the
+    burst (random rays in the scene, both threads, as :func:`embree_rates`), so
+    the raw Embree rate is sampled through the whole of pass 2 on the machine
+    state pass 2 ran in. ``wall``, ``cpu``: the bursts' seconds (to take out of
+    pass 2's time and its bookkeeping part), ``hits``: their rays.
+    """
+
+    def __init__(self, tracer: Tracer, scene, rays: int = 1 << 18):
+        o, d = random_rays(scene, rays, seed=1)
+        self._burst = lambda s: tracer._embree.run(o[s], d[s], output=1)
+        self._map, self._rays = tracer._map, rays
+        self._map(self._burst, rays)  # warm
+        self.wall = self.cpu = 0.0
+        self.hits = 0
+
+    def update(self, work: float) -> None:
+        with Timer() as t:
+            self._map(self._burst, self._rays)
+        self.wall, self.cpu, self.hits = self.wall + t.wall, self.cpu + t.cpu, self.hits + self._rays
+
+    def closest_ns(self) -> tuple[float, float]:
+        """The bursts' raw closest hit: (wall ns x cores, CPU ns) per ray."""
+        return self.wall * 1e9 * CORES / self.hits, self.cpu * 1e9 / self.hits
 
 
 #: issue 9's reference cost of one raw Embree closest hit, wall ns per core, and its pass-2 goal, M rays/s on 2 cores
@@ -182,8 +213,12 @@ def scene_row(name: str, res: int, mp: int, n: int) -> dict:
         samples = sample_indirect(scene, tracer, counts, seed=1)
     with Timer() as t2:
         disks = Disks.build(samples, scene.epsilon)
+    between = EmbreeBetweenBlocks(tracer, scene)
     with Timer() as t3:
-        rec = reconstruct(scene, tracer, disks, n, seed=1)
+        rec = reconstruct(scene, tracer, disks, n, seed=1, progress=between)
+    t3.wall, t3.cpu = t3.wall - between.wall, t3.cpu - between.cpu  # pass 2 alone
+    rec.timings["bookkeeping"] = (rec.timings["bookkeeping"][0] - between.wall,
+                                  rec.timings["bookkeeping"][1] - between.cpu)
     embree_after = embree_rates(tracer, scene)  # the raw rate on both sides of pass 2
     with Timer() as th:
         render_ilfr(scene, mp=1, n=16, seed=2, tracer=tracer)
@@ -192,7 +227,9 @@ def scene_row(name: str, res: int, mp: int, n: int) -> dict:
     return {
         "scene": name, "res": res, "mp": mp, "n": n, "rays": rays, "embree_ns": embree, "parts_ns": parts,
         "embree_after_ns": embree_after,
-        "closest_hits_per_ray": closest_hits_per_ray(t3.wall * 1e9 * CORES / rays, (
+        "embree_between_ns": between.closest_ns(),
+        "closest_hits_per_ray": closest_hits_per_ray(t3.wall * 1e9 * CORES / rays, (between.closest_ns()[0],)),
+        "closest_hits_per_ray_around": closest_hits_per_ray(t3.wall * 1e9 * CORES / rays, (
             embree["closest hit"][0], embree_after["closest hit"][0])),
         "trace_steps_cpu_ns": trace_step_costs(scene, tracer, n),
         "pass2_ns": (t3.wall * 1e9 * CORES / rays, t3.cpu * 1e9 / rays),
@@ -226,9 +263,11 @@ def print_rows(rows: list[dict]) -> None:
               f"heuristic pass (M1=1, N1=16) {r['heuristic_s']:.1f} s wall, {r['heuristic_cpu_s']:.1f} s CPU")
         before, after, hits = r["embree_ns"]["closest hit"][0], r["embree_after_ns"]["closest hit"][0], \
             r["closest_hits_per_ray"]
-        print(f"  pass 2 = {hits:.2f} raw closest hits per ray (wall per core; a raw closest hit {before:.0f} ns before "
-              f"pass 2, {after:.0f} ns after); at the issue's reference of {REFERENCE_CLOSEST_NS:.0f} ns per closest "
-              f"hit per core: {rate_at_reference(hits):.2f} M rays/s (goal {GOAL_M_RAYS})")
+        print(f"  pass 2 = {hits:.2f} raw closest hits per ray (wall per core; a raw closest hit "
+              f"{r['embree_between_ns'][0]:.0f} ns between pass 2's blocks, {before:.0f} ns before pass 2, "
+              f"{after:.0f} ns after, {r['closest_hits_per_ray_around']:.2f} hits per ray against those two); "
+              f"at the issue's reference of {REFERENCE_CLOSEST_NS:.0f} ns per closest hit per core: "
+              f"{rate_at_reference(hits):.2f} M rays/s (goal {GOAL_M_RAYS})")
         ab = r["walk_ab"]
         if not ab["native"]:
             print(f"  disk walk: the numba walk (the native one did not build here, or {native.ENV_SWITCH}=0)")
