@@ -195,11 +195,20 @@ CACHE_LINE = 64
 @njit(cache=True, inline="always")
 def prefetch_lines(address, nbytes):
     """:func:`prefetch` every cache line of the ``nbytes`` bytes at ``address``: a row of three float64 (24 bytes)
-    straddles two lines at two rows in eight, which a hint for its first byte alone leaves to miss."""
-    line = address & -CACHE_LINE  # the line holding it (a mask: numba's % is a floor modulo, with sign fix-ups)
-    while line < address + nbytes:
-        prefetch(line)
-        line += CACHE_LINE
+    straddles two lines at two rows in eight, which a hint for its first byte alone leaves to miss.
+
+    The hints go to ``address`` + k lines for k = 0 .. while k lines < ``nbytes``, then to the last byte: together
+    they meet every line the bytes lie in (a row within fewer lines is hinted twice at one line, which costs
+    nothing), and their number depends on ``nbytes`` alone. A loop over the lines the row meets ran once or twice by
+    where the row lay, and the branch predictor missed its end about once a row (README, Method M13, "hints in a
+    fixed number").
+    """
+    prefetch(address)
+    k = CACHE_LINE
+    while k < nbytes:
+        prefetch(address + k)
+        k += CACHE_LINE
+    prefetch(address + nbytes - 1)
 
 
 @njit(cache=True, inline="always")
