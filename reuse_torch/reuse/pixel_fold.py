@@ -40,7 +40,7 @@ from ..work_queue import new_counter, take
 from .disk_query import (HIT_CAP, LIST_RAYS, RESULT_HI, RESULT_LO, batch_box, has_leaf_lists, has_native_query,
                          leaf_list, native_query, query_buffer, query_ray)
 from .buffers import pow2_at_least
-from .morton import cell_code, morton_order
+from .morton import cell_code
 from .pixel_terms import fallback_terms, fold_entries, fold_scratch
 from .surface_select import _F, NUM_COUNTERS
 from .wide_bvh import WALK_QUERY_FN, WALK_SCAN_FN
@@ -164,23 +164,19 @@ def order_point(ox, oy, oz, wx, wy, wz, t0, t1):
 def coherent_order(orig, dirs, band, cast, bits=ORDER_BITS):
     """The cast rays (indices into [R]) in the Morton order of where they meet the disks (README, Method M6.4).
 
-    A ray's point is :func:`order_point`, ordered by :func:`~.morton.morton_order` over
-    2^bits cells per axis of the points' bounding box. Rays that meet the
+    A ray's point is :func:`order_point`, ordered by :func:`box_order` over
+    2^bits cells per axis of the points' bounding box (found here, in a serial pass). Rays that meet the
     same part of the scene then run one after the other and share the BVH
     nodes and disks in cache; the order changes only the speed, never an answer.
     """
-    R = orig.shape[0]
-    pts = np.empty((R, 3))
-    idx = np.empty(R, np.int64)
-    m = 0
-    for r in range(R):
-        if not cast[r]:
-            continue
-        pts[m, 0], pts[m, 1], pts[m, 2] = order_point(orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1],
-                                                      dirs[r, 2], band[r, 0], band[r, 1])
-        idx[m] = r
-        m += 1
-    return idx[:m][morton_order(pts[:m], bits)]
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for r in range(orig.shape[0]):
+        if cast[r]:
+            q = order_point(orig[r, 0], orig[r, 1], orig[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2], band[r, 0],
+                            band[r, 1])
+            for a in range(3):
+                lo[a], hi[a] = min(lo[a], q[a]), max(hi[a], q[a])
+    return box_order(orig, dirs, band, cast, lo, hi, bits, np.empty(orig.shape[0], np.int32))
 
 
 @njit(cache=True, parallel=True)
