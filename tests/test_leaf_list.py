@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from numba import njit
 
+from reuse_torch import native
 from reuse_torch.reuse.bvh import build_disk_bvh, refit_disk_bvh, without_native_walk
 from reuse_torch.reuse.disk_query import HIT_CAP, LIST_CAP, LIST_RAYS, batch_box, leaf_list, query_buffer, query_ray
 from reuse_torch.reuse.pixel_fold import RAY_ENTRIES, coherent_order, query_rays
@@ -140,6 +141,28 @@ def test_queries_through_leaf_lists_give_the_walks_rows_bit_for_bit(seed):
     for a, b in zip(_rows(without_native_walk(bvh), orig, dirs, band, 64, scanned=scanned), walk):  # numba twins
         np.testing.assert_array_equal(a, b)
     assert scanned[0] == 0
+
+
+@needs_native
+def test_lists_longer_than_a_chunk_of_met_leaves_give_the_walks_rows():
+    """The scan gathers the leaves a ray meets a chunk of list entries at a time (``met_leaves`` in disk_walk.c):
+    batches whose lists run over several chunks must still answer as the walk does, bit for bit."""
+    chunk = native.load_library("disk_walk").disk_met_chunk()
+    h, n, r, rng = random_disks(7, m=6000, r_lo=0.004, r_hi=0.04)
+    bvh = build_disk_bvh(h, n, r)
+    orig, dirs, band = scene_like_rays(rng, h, n, 8000)
+    list_rays = 200
+    order = coherent_order(orig, dirs, band, np.ones(len(orig), np.bool_), 5)
+    boxes = []
+    for i0 in range(0, len(order), list_rays):
+        box = np.zeros(6)
+        if batch_box(orig, dirs, band, order, i0, min(len(order), i0 + list_rays), box):
+            boxes.append(box)
+    n_list = leaf_lists(bvh, np.array(boxes))[0]
+    assert ((n_list > chunk) & (n_list <= LIST_CAP)).sum() >= 5, (chunk, np.sort(n_list))
+    assert ((n_list > 2 * chunk) & (n_list <= LIST_CAP)).sum() >= 2  # three chunks or more
+    for a, b in zip(_rows(bvh, orig, dirs, band, list_rays), _rows(bvh, orig, dirs, band, 0)):
+        np.testing.assert_array_equal(a, b)
 
 
 @needs_native

@@ -426,9 +426,41 @@ static inline int box_holds(const double *box, const double *ray) {
     return 1;
 }
 
-/* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment; the
- * walk where there is no list (it overflowed), or the list was made for another tree or a box that does not hold
- * this ray's segment (a caller's mistake: the answer stays the walk's) */
+/* list entries whose met leaves are gathered at a time (a multiple of LIST_GROUP): longer lists take several chunks.
+ * Below the longest lists (a batch of 64 rays lists 44 leaves on average, 1 % of batches more than 170), so the
+ * chunked route runs in every render and in the leaf-list tests (disk_met_chunk tells them the size). */
+enum { MET_CHUNK = 64 };
+
+/* The leaves of list entries g0 .. g1 - 1 (g0 a multiple of LIST_GROUP) whose boxes the ray's segment meets, in list
+ * order, into met; returns their number. With AVX-512 a group's met leaves are compressed into place, with no
+ * branch per met leaf: how many of a group's boxes a ray meets (0-2 of 8, mostly) follows no pattern the branch
+ * predictor can learn (README, Method M13, "the met leaves first"). */
+static inline __attribute__((always_inline)) int64_t met_leaves(const double *list_box, const int64_t *list_leaf,
+                                                                 int64_t g0, int64_t g1, int64_t n_list,
+                                                                 const RayLanes *r, int64_t *met) {
+    int64_t nm = 0;
+    for (int64_t g = g0; g < g1; g += LIST_GROUP) {
+        int m = list_group_mask(list_box, g, n_list, r);
+#if LIST_GROUP == 8
+        /* only the met lanes are read, and eight stored at nm <= g - g0 stay inside met [MET_CHUNK] */
+        const __m512i leaf = _mm512_maskz_loadu_epi64((__mmask8)m, list_leaf + g);
+        _mm512_storeu_si512((void *)(met + nm), _mm512_maskz_compress_epi64((__mmask8)m, leaf));
+        nm += __builtin_popcount(m);
+#else
+        while (m) {
+            met[nm++] = list_leaf[g + __builtin_ctz(m)];
+            m &= m - 1;
+        }
+#endif
+    }
+    return nm;
+}
+
+/* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment: the
+ * leaves it meets (met_leaves), then the disk test on each one's slots, in list order (the order the walk stored
+ * hits in before, and the same slots tested with the same operations, so the same hits in the same order). The walk
+ * where there is no list (it overflowed), or the list was made for another tree or a box that does not hold this
+ * ray's segment (a caller's mistake: the answer stays the walk's) */
 static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tree, const double *ray,
                                                                 const int64_t *io) {
     const double *list_box = (const double *)io[IO_LIST_BOX];
@@ -438,23 +470,19 @@ static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tr
     const Slots d = slots_of(tree);
     const Hits o = hits_of(io);
     const RayLanes r = ray_lanes(ray);
-    int64_t n = 0, lo = 0, hi = 0; /* slots lo .. hi - 1: the leaves met and not yet tested */
-    for (int64_t g = 0; g < n_list; g += LIST_GROUP) {
-        int m = list_group_mask(list_box, g, n_list, &r);
-        while (m) {
-            const int64_t b = list_leaf[g + __builtin_ctz(m)];
-            m &= m - 1;
-            if (d.start[b] != hi) { /* not the slots right after the last leaf's: test those, start anew */
-                n = range_hits(&d, &r, lo, hi, n, &o);
-                lo = d.start[b];
-            }
-            hi = d.start[b] + d.count[b];
-        }
+    int64_t met[MET_CHUNK], n = 0;
+    for (int64_t g0 = 0; g0 < n_list; g0 += MET_CHUNK) {
+        const int64_t nm = met_leaves(list_box, list_leaf, g0, g0 + MET_CHUNK < n_list ? g0 + MET_CHUNK : n_list,
+                                      n_list, &r, met);
+        for (int64_t j = 0; j < nm; j++) n = leaf_hits(&d, &r, met[j], n, &o);
     }
-    return range_hits(&d, &r, lo, hi, n, &o);
+    return n;
 }
 
 int64_t disk_walk4(const int64_t *tree, const double *ray, const int64_t *io) { return walk4(tree, ray, io); }
+
+/* MET_CHUNK, for tests that check lists longer than one chunk */
+int64_t disk_met_chunk(void) { return MET_CHUNK; }
 
 /* 1 if this build records a leaf group's hits by compression (AVX-512), else 0: for tests */
 int64_t disk_walk_compressed(void) { return RECORD_COMPRESSED; }
@@ -480,6 +508,7 @@ static inline double pymax(double a, double b) { return b > a ? b : a; }
  * there are more than RANK_MAX hits, the insertion sort itself runs. */
 enum { RANK_MAX = 64 };
 _Static_assert(RANK_MAX <= 64, "the ranks placed are one 64-bit mask");
+_Static_assert(MET_CHUNK % LIST_GROUP == 0, "met_leaves starts at a group");
 
 /* the arrays step 2 reads (the walk's hits, the slot table) and writes (the sorted hits) */
 typedef struct {
@@ -538,6 +567,29 @@ static int64_t insertion_sorted_hits(const Step2 *a, int64_t n) {
     return gather_hits(a, nk);
 }
 
+/* rank(zh) = #{b < nk : cz[b] < zh}, a vector of depths at a time: the mask of a vector's comparisons, counted (no
+ * reduction across lanes, no scalar remainder whose length varies from ray to ray). cz is padded with +inf to whole
+ * vectors: +inf < zh holds for no zh, and a NaN compares false on either side, as in the scalar count. */
+#if RECORD_COMPRESSED
+#define RANK_LANES 8
+static inline int64_t rank_of(const double *cz, int64_t nk, double zh) {
+    const __m512d v = _mm512_set1_pd(zh);
+    int64_t r = 0;
+    for (int64_t b = 0; b < nk; b += 8) r += __builtin_popcount(_mm512_cmp_pd_mask(_mm512_loadu_pd(cz + b), v, _CMP_LT_OQ));
+    return r;
+}
+#else
+#define RANK_LANES 4
+static inline int64_t rank_of(const double *cz, int64_t nk, double zh) {
+    const __m256d v = _mm256_set1_pd(zh);
+    int64_t r = 0;
+    for (int64_t b = 0; b < nk; b += 4)
+        r += __builtin_popcount(_mm256_movemask_pd(_mm256_cmp_pd(_mm256_loadu_pd(cz + b), v, _CMP_LT_OQ)));
+    return r;
+}
+#endif
+_Static_assert(RANK_MAX % 8 == 0, "the depths padded to whole vectors fit cz [RANK_MAX]");
+
 static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
     const Step2 a = step2_arrays(tree, io);
     if (n > RANK_MAX) return insertion_sorted_hits(&a, n);
@@ -548,10 +600,10 @@ static int64_t sorted_hits(const int64_t *tree, const int64_t *io, int64_t n) {
         cz[nk] = a.z[i], cpos[nk] = i;
         nk++;
     }
+    for (int64_t b = nk; b < (nk + RANK_LANES - 1) / RANK_LANES * RANK_LANES; b++) cz[b] = INFINITY;
     uint64_t placed = 0; /* bit r: some hit has rank r */
     for (int64_t h = 0; h < nk; h++) {
-        int64_t r = 0;
-        for (int64_t b = 0; b < nk; b++) r += cz[b] < cz[h];
+        const int64_t r = rank_of(cz, nk, cz[h]);
         placed |= 1ull << r;
         const int64_t i = cpos[h];
         a.k_z[r] = cz[h], a.sid[r] = a.disk_index[a.slot[i]], a.k_pos[r] = i, a.sback[r] = a.back[i];
