@@ -427,8 +427,8 @@ static inline int box_holds(const double *box, const double *ray) {
 }
 
 /* list entries whose met leaves are gathered at a time (a multiple of LIST_GROUP): longer lists take several chunks.
- * Below the longest lists (a batch of 64 rays lists 44 leaves on average, 1 % of batches more than 170), so the
- * chunked route runs in every render and in the leaf-list tests (disk_met_chunk tells them the size). */
+ * Below the longest lists (a batch of 64 rays lists 44 leaves on average, 1 % of batches more than 170), so renders
+ * and the leaf-list tests take the chunked route too (disk_met_chunk tells the tests the size). */
 enum { MET_CHUNK = 64 };
 
 /* The leaves of list entries g0 .. g1 - 1 (g0 a multiple of LIST_GROUP) whose boxes the ray's segment meets, in list
@@ -457,8 +457,8 @@ static inline __attribute__((always_inline)) int64_t met_leaves(const double *li
 }
 
 /* Step 1 by the scan of the leaf list io[IO_LIST_*] that disk_leaves made for a box holding this ray's segment: the
- * leaves it meets (met_leaves), then the disk test on each one's slots, in list order (the order the walk stored
- * hits in before, and the same slots tested with the same operations, so the same hits in the same order). The walk
+ * leaves it meets (met_leaves), then the disk test on each one's slots, leaf by leaf in list order (the slots, their
+ * order and each slot's operations are those of the former scan, which merged adjacent leaves' slots). The walk
  * where there is no list (it overflowed), or the list was made for another tree or a box that does not hold this
  * ray's segment (a caller's mistake: the answer stays the walk's) */
 static inline __attribute__((always_inline)) int64_t leaf_scan(const int64_t *tree, const double *ray,
@@ -569,7 +569,8 @@ static int64_t insertion_sorted_hits(const Step2 *a, int64_t n) {
 
 /* rank(zh) = #{b < nk : cz[b] < zh}, a vector of depths at a time: the mask of a vector's comparisons, counted (no
  * reduction across lanes, no scalar remainder whose length varies from ray to ray). cz is padded with +inf to whole
- * vectors: +inf < zh holds for no zh, and a NaN compares false on either side, as in the scalar count. */
+ * vectors: +inf < zh holds for no zh, and a NaN compares false on either side, as in the scalar count (README,
+ * Method M13, "ranks by counting masks"). */
 #if RECORD_COMPRESSED
 #define RANK_LANES 8
 static inline int64_t rank_of(const double *cz, int64_t nk, double zh) {
