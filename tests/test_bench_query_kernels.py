@@ -2,25 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from reuse_torch import native
 
+from .script_loader import load_script
 from .test_wide_bvh import needs_native
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_query_kernels.py"
 SMALL = ["--scenes", "cornell_box", "--res", "24", "--n", "8", "--mp", "1", "--reps", "2"]
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_query_kernels", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("bench_query_kernels")
 
 
 @needs_native
