@@ -83,8 +83,13 @@ def _build_key(cc: tuple[str, ...]) -> str:
     return "\n".join([version, " ".join(CFLAGS), platform.machine(), cpu, sys.platform])
 
 
-def _compile(source: Path, cc: list[str]) -> Path:
-    """The shared library of ``source`` in the cache, compiled if it is not there yet (atomic)."""
+def compile_source(source: Path, cc: list[str] | None = None) -> Path:
+    """The shared library of the C file ``source`` in the cache, compiled with :data:`CFLAGS` by ``cc`` (default
+    :func:`compiler`) if it is not there yet (atomic; keyed by the source's bytes and the build). RuntimeError if
+    there is no compiler or the build fails."""
+    cc = cc or compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found ($CC, cc, gcc, clang)")
     digest = hashlib.sha256(source.read_bytes() + _build_key(tuple(cc)).encode()).hexdigest()[:16]
     out_dir = private_cache_dir()  # e.g. under a read-only home, a directory of our own in the temporary directory
     if out_dir is None:
@@ -117,7 +122,7 @@ def load_library(name: str) -> ctypes.CDLL | None:
                       "results)", RuntimeWarning, stacklevel=2)
     else:
         try:
-            lib = ctypes.CDLL(str(_compile(SOURCE_DIR / f"{name}.c", cc)))
+            lib = ctypes.CDLL(str(compile_source(SOURCE_DIR / f"{name}.c", cc)))
         except (OSError, RuntimeError, subprocess.SubprocessError) as e:
             warnings.warn(f"reuse_torch: could not build {name}.c with {' '.join(cc)} ({e}); the numba twin runs "
                           "instead (slower, same results)", RuntimeWarning, stacklevel=2)

@@ -66,17 +66,13 @@ def kernel_source(spec: str, into: Path) -> Path:
     return out
 
 
-def build(source: Path, into: Path) -> tuple[ctypes.CDLL, np.ndarray]:
-    """``source`` compiled with the package's flags: the library (kept alive by the caller) and its kernels'
-    addresses in the order of :data:`KERNELS`."""
-    cc = native.compiler()
-    if cc is None:
-        sys.exit("bench_query_kernels: no C compiler found")
-    out = into / f"{source.stem}_{len(list(into.iterdir()))}.so"
-    done = subprocess.run([*cc, *native.CFLAGS, str(source), "-o", str(out), "-lm"], capture_output=True, text=True)
-    if done.returncode != 0:
-        sys.exit(f"bench_query_kernels: {source} does not compile:\n{done.stderr}")
-    lib = ctypes.CDLL(str(out))
+def build(source: Path) -> tuple[ctypes.CDLL, np.ndarray]:
+    """``source`` compiled as the package compiles its own (:func:`reuse_torch.native.compile_source`): the library
+    (kept alive by the caller) and its kernels' addresses in the order of :data:`KERNELS`."""
+    try:
+        lib = ctypes.CDLL(str(native.compile_source(source)))
+    except (OSError, RuntimeError, subprocess.SubprocessError) as e:
+        sys.exit(f"bench_query_kernels: {source} does not build: {e}")
     return lib, np.array([ctypes.cast(getattr(lib, s), ctypes.c_void_p).value for s in KERNELS.values()], np.int64)
 
 
@@ -112,19 +108,10 @@ def capture_block(scene_name: str, res: int, mp: int, n: int, block: int) -> dic
     return kept
 
 
-def block_order(b: dict) -> np.ndarray:
-    """The block's coherent order, as fold_kernel takes it."""
-    if b["order_box"] is None:
-        return pixel_fold.coherent_order(b["orig"], b["dirs"], b["band"], b["cast"], pixel_fold.ORDER_BITS)
-    code = b["ray_hits"].view(np.int32)[: len(b["cast"])]
-    lo, hi = b["order_box"]
-    return pixel_fold.box_order(b["orig"], b["dirs"], b["band"], b["cast"], lo, hi, pixel_fold.ORDER_BITS, code,
-                                b["threads"])
-
-
 def compare(scene_name: str, b: dict, kernels: dict, reps: int) -> None:
     """The block's query with each build's kernels, alternated ``reps`` times; rows checked against OLD's first."""
-    order = block_order(b)
+    order = pixel_fold.block_order(b["orig"], b["dirs"], b["band"], b["cast"], b["ray_hits"], b["threads"],
+                                   b["order_box"])
     rows = [b["ent_disk"], b["ent_w"], b["ent_n"], b["ray_hits"]]
     walk, slots = b["bvh"].walk, list(KERNELS)
 
@@ -171,7 +158,7 @@ def main(argv: list[str] | None = None) -> None:
         into = Path(tmp)
         libs, kernels = [], {}
         for which, spec in (("old", args.old), ("new", args.new)):
-            lib, kernels[which] = build(kernel_source(spec, into), into)
+            lib, kernels[which] = build(kernel_source(spec, into))
             libs.append(lib)  # the kernels run from these libraries: keep them loaded
         print(f"old: {args.old}; new: {args.new}", flush=True)
         for scene_name in args.scenes:

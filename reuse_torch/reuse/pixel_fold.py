@@ -394,6 +394,16 @@ def fold_pixels(bvh, orig, dirs, cast, band, rho, n, has_disks, ent_disk, ent_w,
             fold_entries(j, n_e, disk, ray, w, rho, psi, s2, float(ns), fold, indirect, heuristic, V, C)
 
 
+def block_order(orig, dirs, band, cast, ray_hits, threads=1, order_box=None):
+    """The coherent order of a block's cast rays, as :func:`fold_kernel` queries them: :func:`box_order` in
+    ``order_box`` (lo, hi [3]), on ``threads``, its codes in ``ray_hits`` [R] int64 as scratch (overwritten), or
+    without a box :func:`coherent_order` (serial)."""
+    if order_box is None:
+        return coherent_order(orig, dirs, band, cast, ORDER_BITS)
+    code = ray_hits.view(np.int32)[: len(cast)]
+    return box_order(orig, dirs, band, cast, order_box[0], order_box[1], ORDER_BITS, code, threads)
+
+
 def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr, fb_idx, fb_rho, fb_count,
                 indirect, heuristic, V, C, n_support, n_unsupported, n_hits, ent_disk, ent_w, ent_n, ray_hits,
                 threads=1, order_box=None):
@@ -418,11 +428,7 @@ def fold_kernel(bvh, orig, dirs, cast, band, rho, n, has_disks, psi, s2, fb_ptr,
     """
     ent_n[:] = 0
     if has_disks:
-        if order_box is None:
-            order = coherent_order(orig, dirs, band, cast, ORDER_BITS)
-        else:
-            code = ray_hits.view(np.int32)[: len(cast)]  # scratch: ray_hits is cleared after the order is taken
-            order = box_order(orig, dirs, band, cast, order_box[0], order_box[1], ORDER_BITS, code, threads)
+        order = block_order(orig, dirs, band, cast, ray_hits, threads, order_box)
     ray_hits[:] = 0
     if has_disks:
         query_rays(bvh, orig, dirs, band, order, ent_disk, ent_w, ent_n, ray_hits, threads)

@@ -313,22 +313,16 @@ static inline __attribute__((always_inline)) int list_group_mask(const double *l
     return m;
 }
 
-/* the disk test on slots s0 .. s1 - 1 (one leaf's, or adjacent leaves'), a group at a time (four slots, or eight
- * with AVX-512) */
-static inline __attribute__((always_inline)) int64_t range_hits(const Slots *d, const RayLanes *r, int64_t s0,
-                                                                 int64_t s1, int64_t n, const Hits *o) {
+/* the disk test on binary leaf b's slots, a group at a time (four slots, or eight with AVX-512) */
+static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
+                                                                int64_t n, const Hits *o) {
+    const int64_t s0 = d->start[b], s1 = s0 + d->count[b];
     if (s1 <= s0) return n;
     /* the disk indices, which step 2 reads for the hits: fetched while the slots are tested */
     _mm_prefetch((const char *)(d->disk_index + s0), _MM_HINT_T0);
     _mm_prefetch((const char *)(d->disk_index + s1 - 1), _MM_HINT_T0);
     for (int64_t s = s0; s < s1; s += LEAF_GROUP) n = GROUP_HITS(d, r, s, s1, n, o);
     return n;
-}
-
-/* the disk test on binary leaf b's slots */
-static inline __attribute__((always_inline)) int64_t leaf_hits(const Slots *d, const RayLanes *r, int64_t b,
-                                                                int64_t n, const Hits *o) {
-    return range_hits(d, r, d->start[b], d->start[b] + d->count[b], n, o);
 }
 
 /* Step 1 by the 4-wide walk from the root */
